@@ -1,0 +1,156 @@
+"""The docking destination: the pose to stop at in front of a localised target.
+
+Rule (the paper's "closest admissible pose that sees the target position, facing it"):
+
+1. The target's grid cell is its world x-y point's cell. If that cell is no candidate column of
+   the visibility cache (e.g. the point fell on an obstacle or a free cell), the nearest
+   candidate cell within `DestinationConfig.snap_radius_m` stands for it.
+2. Among the admissible poses that see that cell (visibility cache), keep those *facing* it: the
+   bearing from the camera to the target differs from the heading by at most
+   `max_heading_error_rad`. The closest of those (ties: smaller heading error, then lower index)
+   is the destination.
+3. Fallbacks, in order, when step 2 finds nothing: the admissible seeing pose with the smallest
+   heading error (ties: closer); else the closest admissible pose facing the target point; else
+   the admissible pose with the smallest heading error among the closest position (so a
+   destination always exists when any pose is admissible).
+
+Units: metres and radians; headings CCW from world +x (see `mapping.posegraph`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapping.grid import GridSpec
+from mapping.posegraph import PoseGraph
+from mapping.visibility import VisibilityCache
+
+
+@dataclass(frozen=True)
+class DestinationConfig:
+    """How the docking destination is chosen."""
+
+    max_heading_error_rad: float = math.radians(20.0)
+    """A pose faces the target when |bearing to target - heading| is at most this, radians
+    (AVD's headings are 30 degrees apart, so the best of 12 views is within 15 degrees)."""
+    snap_radius_m: float = 1.0
+    """If the target's cell is no candidate, the nearest candidate within this distance stands
+    for it, metres."""
+    min_distance_m: float = 0.0
+    """Poses nearer the target than this (camera centre to target, metres) are not admissible."""
+
+
+@dataclass(frozen=True)
+class DestinationChoice:
+    """The chosen pose and why.
+
+    Attributes:
+        pose: destination pose index.
+        target_column: visibility column standing for the target, -1 if none.
+        rule: which step of the module's rule chose it: ``sees-and-faces``, ``sees``,
+            ``faces`` or ``nearest``.
+        distance_m: camera-to-target distance in x-y, metres.
+        heading_error_rad: |bearing - heading|, radians.
+    """
+
+    pose: int
+    target_column: int
+    rule: str
+    distance_m: float
+    heading_error_rad: float
+
+
+def target_column(target_xy: np.ndarray, visibility: VisibilityCache, grid_spec: GridSpec, snap_radius_m: float) -> int:
+    """Visibility column of the target's cell, or of the nearest candidate within the radius; -1 if none."""
+    xy = np.asarray(target_xy, dtype=np.float64)[:2]
+    rc = grid_spec.world_to_cell(xy)
+    if bool(grid_spec.contains(rc)):
+        col = visibility.column_of_cell(int(grid_spec.flat_index(rc)))
+        if col >= 0:
+            return col
+    if visibility.n_candidates == 0:
+        return -1
+    centres = grid_spec.cell_to_world(grid_spec.unflatten(visibility.candidate_cells))
+    d = np.linalg.norm(centres - xy, axis=1)
+    j = int(np.argmin(d))
+    return j if d[j] <= snap_radius_m else -1
+
+
+def poses_seeing_column(visibility: VisibilityCache, column: int) -> np.ndarray:
+    """int64 ascending pose indices whose row of the visibility cache contains `column`."""
+    if column < 0:
+        return np.zeros(0, dtype=np.int64)
+    rows = np.repeat(np.arange(visibility.n_poses), np.diff(visibility.indptr))
+    return np.unique(rows[visibility.indices == column]).astype(np.int64)
+
+
+def choose_destination_detailed(
+    target_xy: np.ndarray,
+    pose_graph: PoseGraph,
+    visibility: VisibilityCache,
+    grid_spec: GridSpec,
+    config: DestinationConfig = DestinationConfig(),
+    admissible: np.ndarray | None = None,
+) -> DestinationChoice:
+    """`choose_destination` with the reason; see the module docstring for the rule.
+
+    Args:
+        target_xy: world (2,) or (3,) target point, metres (z ignored).
+        admissible: optional bool (N,) mask of poses allowed as destination (e.g. those reachable
+            from the current pose); all poses when None.
+    Raises:
+        ValueError: no pose is admissible.
+    """
+    xy = np.asarray(target_xy, dtype=np.float64)[:2]
+    n = pose_graph.n_poses
+    ok = np.ones(n, dtype=bool) if admissible is None else np.asarray(admissible, dtype=bool).copy()
+    if ok.shape != (n,):
+        raise ValueError(f"admissible must be bool ({n},), got shape {ok.shape}")
+    delta = xy[None, :] - pose_graph.position_xy_m
+    dist = np.hypot(delta[:, 0], delta[:, 1])
+    bearing = np.arctan2(delta[:, 1], delta[:, 0])
+    err = np.abs(np.angle(np.exp(1j * (bearing - pose_graph.heading_rad))))
+    ok &= dist >= config.min_distance_m
+    if not ok.any():
+        raise ValueError("no admissible pose for the docking destination")
+    facing = err <= config.max_heading_error_rad
+    col = target_column(xy, visibility, grid_spec, config.snap_radius_m)
+    seeing = np.zeros(n, dtype=bool)
+    seeing[poses_seeing_column(visibility, col)] = True
+    idx = np.arange(n)
+
+    def pick(mask: np.ndarray, keys: tuple[np.ndarray, ...]) -> int | None:
+        cand = np.flatnonzero(mask)
+        if cand.size == 0:
+            return None
+        # np.lexsort sorts by the last key first.
+        order = np.lexsort(tuple(k[cand] for k in reversed(keys)))
+        return int(cand[order[0]])
+
+    # Distances compared at millimetre resolution so float noise never beats the heading tie-break.
+    dist_mm = np.rint(dist * 1000.0)
+    for rule, mask, keys in (
+        ("sees-and-faces", ok & seeing & facing, (dist_mm, err, idx)),
+        ("sees", ok & seeing, (err, dist_mm, idx)),
+        ("faces", ok & facing, (dist_mm, err, idx)),
+        ("nearest", ok, (dist_mm, err, idx)),
+    ):
+        p = pick(mask, keys)
+        if p is not None:
+            return DestinationChoice(p, col, rule, float(dist[p]), float(err[p]))
+    raise AssertionError("unreachable: some pose is admissible")
+
+
+def choose_destination(
+    target_xy: np.ndarray,
+    pose_graph: PoseGraph,
+    visibility: VisibilityCache,
+    grid_spec: GridSpec,
+    config: DestinationConfig = DestinationConfig(),
+    admissible: np.ndarray | None = None,
+) -> int:
+    """Destination pose index for a target at world `target_xy` (see the module docstring)."""
+    return choose_destination_detailed(target_xy, pose_graph, visibility, grid_spec, config, admissible).pose

@@ -1,0 +1,132 @@
+"""Docking as a small state machine: localised target → destination → path → one move per step.
+
+Behaviour (issue 5):
+
+- ``replan=True`` (``pomp``): every detection on the way re-localises (the caller passes the new
+  point), re-picks the destination and re-plans the path from the current pose.
+- ``replan=False`` (``partial-pomp``): the first detection fixes the destination and the plan;
+  later detections are ignored.
+- A step without a detection (or whose localisation failed, ``xyz=None``) keeps the current plan.
+- If the agent is not where the plan expects (it should not happen on AVD's deterministic graph),
+  the path to the same destination is re-planned from where it is.
+
+Destinations are restricted to poses reachable from the current pose, so a plan always exists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from docking.destination import DestinationChoice, DestinationConfig, choose_destination_detailed
+from docking.path import MoveGraph
+from mapping.grid import GridSpec
+from mapping.posegraph import POMP_ACTIONS, PoseGraph
+from mapping.visibility import VisibilityCache
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One docking plan.
+
+    Attributes:
+        target_xyz: world (3,) localised target point, metres.
+        destination: destination pose index.
+        start: pose the path starts from.
+        steps: ``[(action_index, pose_reached), ...]``; action indices index `Docker.actions`.
+        choice: how the destination was chosen.
+    """
+
+    target_xyz: np.ndarray
+    destination: int
+    start: int
+    steps: tuple[tuple[int, int], ...]
+    choice: DestinationChoice
+
+    @property
+    def poses(self) -> tuple[int, ...]:
+        """Poses along the plan, start included."""
+        return (self.start,) + tuple(p for _, p in self.steps)
+
+
+class Docker:
+    """Docking controller for one episode.
+
+    Usage per step: after the detector ran on the current frame, call
+    ``on_detection(xyz, pose)`` if the target was detected and localised, then
+    ``next_action(pose)``: an action index to execute, or None when the agent is at the
+    destination (the episode ends).
+    """
+
+    def __init__(
+        self,
+        pose_graph: PoseGraph,
+        visibility: VisibilityCache,
+        grid_spec: GridSpec,
+        replan: bool,
+        actions: tuple[str, ...] = POMP_ACTIONS,
+        config: DestinationConfig = DestinationConfig(),
+        move_graph: MoveGraph | None = None,
+    ) -> None:
+        self.pose_graph = pose_graph
+        self.visibility = visibility
+        self.grid_spec = grid_spec
+        self.replan = bool(replan)
+        self.config = config
+        self.moves = move_graph if move_graph is not None else MoveGraph(pose_graph, actions)
+        self.actions = self.moves.actions
+        self.plan: Plan | None = None
+        #: Every plan made, in order (the first is partial-pomp's only one).
+        self.history: list[Plan] = []
+        self._cursor = 0
+
+    @property
+    def active(self) -> bool:
+        """True once a plan exists (the episode is docking, no longer exploring)."""
+        return self.plan is not None
+
+    def on_detection(self, xyz: np.ndarray | None, pose: int) -> Plan | None:
+        """Handle a detection at `pose` localised at world `xyz` (None: localisation failed).
+
+        Returns the plan in force afterwards (None if there is still none).
+        """
+        if xyz is None or (self.plan is not None and not self.replan):
+            return self.plan
+        return self._make_plan(np.asarray(xyz, dtype=np.float64), int(pose))
+
+    def next_action(self, pose: int) -> int | None:
+        """Action index to take at `pose`, or None when `pose` is the destination."""
+        if self.plan is None:
+            raise RuntimeError("next_action called before any detection gave a plan")
+        pose = int(pose)
+        if pose == self.plan.destination:
+            return None
+        poses = self.plan.poses
+        if self._cursor >= len(poses) or poses[self._cursor] != pose:
+            where = [i for i, p in enumerate(poses) if p == pose]
+            if where:
+                self._cursor = where[0]
+            else:  # off the plan: same destination, new path
+                steps = self.moves.path(pose, self.plan.destination)
+                if steps is None:
+                    self._make_plan(self.plan.target_xyz, pose)
+                    if pose == self.plan.destination:
+                        return None
+                else:
+                    self.plan = Plan(self.plan.target_xyz, self.plan.destination, pose, tuple(steps), self.plan.choice)
+                    self.history.append(self.plan)
+                self._cursor = 0
+        action, _ = self.plan.steps[self._cursor]
+        self._cursor += 1
+        return action
+
+    def _make_plan(self, xyz: np.ndarray, pose: int) -> Plan:
+        reachable = self.moves.reachable_from(pose)
+        choice = choose_destination_detailed(xyz, self.pose_graph, self.visibility, self.grid_spec, self.config, admissible=reachable)
+        steps = self.moves.path(pose, choice.pose)
+        assert steps is not None  # the destination was chosen among reachable poses
+        self.plan = Plan(xyz, choice.pose, pose, tuple(steps), choice)
+        self.history.append(self.plan)
+        self._cursor = 0
+        return self.plan

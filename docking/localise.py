@@ -1,0 +1,190 @@
+"""Where is the detected target? A world point from a detection box and the current frame.
+
+Two estimates:
+
+- `localise_from_depth` (the paper's): back-project the depth pixels inside the box with the
+  pinhole intrinsics and ``T_world_cam``; the point closest to the camera approximates the target
+  (the box is loose, so most of its pixels are background behind the object). To reject isolated
+  spurious near readings, "closest" is a low percentile of the camera-to-point distances: the
+  returned point is the pixel at rank ``floor(percentile/100 * (M-1))`` of the M valid pixels
+  sorted by range. ``percentile=0`` is the exact closest point.
+- `localise_from_bearing` (frames without depth, e.g. real pose-graph-only scenes): cast the
+  horizontal bearing of the box centre through the labelled grid from the camera and take the
+  first CANDIDATE or OCCLUSION cell (the object stands on or in front of it).
+
+Frames: pixels follow OpenCV (x right, y down, pixel (0, 0) centred at (0, 0)); the camera frame
+is x right, y down, z forward; ``T_world_cam`` maps camera points to the world (z up, metres).
+A box is any object with ``xmin, ymin, xmax, ymax`` (inclusive pixel corners), e.g.
+`mapping.avd.Box` or a detection's box, or a sequence ``(xmin, ymin, xmax, ymax)``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mapping.avd import CameraIntrinsics
+from mapping.grid import Label, LabelledGrid
+
+#: Default range percentile of `localise_from_depth` (see the module docstring).
+DEFAULT_PERCENTILE = 2.0
+
+
+def box_corners(box: Any) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) of a box object or a 4-sequence."""
+    if hasattr(box, "xmin"):
+        return float(box.xmin), float(box.ymin), float(box.xmax), float(box.ymax)
+    xmin, ymin, xmax, ymax = (float(v) for v in list(box)[:4])
+    return xmin, ymin, xmax, ymax
+
+
+def backproject_box(
+    depth_m: np.ndarray,
+    box: Any,
+    intrinsics: CameraIntrinsics,
+    depth_range_m: tuple[float, float] = (0.1, 10.0),
+) -> np.ndarray:
+    """float64 (M, 3) camera-frame points of the valid depth pixels inside `box`.
+
+    `depth_m` is (H, W) z-depth in metres, 0 (or non-finite) where missing; readings outside
+    `depth_range_m` are dropped too. If the depth image size differs from the intrinsics' (but
+    has the same aspect), intrinsics and box are scaled to the depth image.
+    """
+    depth = np.asarray(depth_m)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got shape {depth.shape}")
+    h, w = depth.shape
+    xmin, ymin, xmax, ymax = box_corners(box)
+    if (w, h) != (intrinsics.width, intrinsics.height):
+        sx, sy = w / intrinsics.width, h / intrinsics.height
+        xmin, xmax, ymin, ymax = xmin * sx, xmax * sx, ymin * sy, ymax * sy
+        intrinsics = intrinsics.scaled_to(w, h)
+    c0, c1 = max(0, int(math.floor(xmin))), min(w - 1, int(math.ceil(xmax)))
+    r0, r1 = max(0, int(math.floor(ymin))), min(h - 1, int(math.ceil(ymax)))
+    if c0 > c1 or r0 > r1:
+        return np.zeros((0, 3))
+    z = depth[r0 : r1 + 1, c0 : c1 + 1].astype(np.float64)
+    rows, cols = np.nonzero(np.isfinite(z) & (z > 0) & (z >= depth_range_m[0]) & (z <= depth_range_m[1]))
+    zz = z[rows, cols]
+    u = cols + c0
+    v = rows + r0
+    x = (u - intrinsics.cx) / intrinsics.fx * zz
+    y = (v - intrinsics.cy) / intrinsics.fy * zz
+    return np.stack([x, y, zz], axis=1)
+
+
+def localise_from_depth(
+    depth_m: np.ndarray,
+    box: Any,
+    intrinsics: CameraIntrinsics,
+    T_world_cam: np.ndarray,
+    percentile: float = DEFAULT_PERCENTILE,
+    depth_range_m: tuple[float, float] = (0.1, 10.0),
+    min_valid_px: int = 1,
+) -> np.ndarray | None:
+    """World float64 (3,) target point from the depth inside `box`, or None if too few valid pixels.
+
+    Args:
+        depth_m: float (H, W) z-depth, metres, 0 = missing.
+        box: detection box (inclusive pixel corners, colour-image pixels).
+        intrinsics: colour intrinsics (AVD depth is registered to colour).
+        T_world_cam: float (4, 4) camera-to-world.
+        percentile: rank of the returned point among the valid pixels sorted by distance from
+            the camera, percent (0 = the closest point).
+        depth_range_m: valid depth readings, metres.
+        min_valid_px: fewer valid pixels than this gives None.
+    """
+    if not 0.0 <= percentile <= 100.0:
+        raise ValueError(f"percentile must lie in [0, 100], got {percentile}")
+    pts = backproject_box(depth_m, box, intrinsics, depth_range_m)
+    if pts.shape[0] < max(1, min_valid_px):
+        return None
+    rng = np.linalg.norm(pts, axis=1)
+    k = int(math.floor(percentile / 100.0 * (pts.shape[0] - 1)))
+    # Stable order (range, then pixel order) so equal ranges give a reproducible point.
+    idx = np.argsort(rng, kind="stable")[k]
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    return T[:3, :3] @ pts[idx] + T[:3, 3]
+
+
+def bearing_ray_world(box: Any, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> np.ndarray:
+    """World float64 (3,) unit direction of the ray through the box centre."""
+    xmin, ymin, xmax, ymax = box_corners(box)
+    u, v = (xmin + xmax) / 2.0, (ymin + ymax) / 2.0
+    d_cam = np.array([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, 1.0])
+    d = np.asarray(T_world_cam, dtype=np.float64)[:3, :3] @ d_cam
+    return d / np.linalg.norm(d)
+
+
+def localise_from_bearing(
+    box: Any,
+    intrinsics: CameraIntrinsics,
+    T_world_cam: np.ndarray,
+    grid: LabelledGrid,
+    max_range_m: float,
+    min_range_m: float = 0.0,
+) -> np.ndarray | None:
+    """World (3,) point where the box-centre bearing first meets a CANDIDATE or OCCLUSION cell.
+
+    The ray's horizontal direction is cast in the x-y plane from the camera centre by an exact
+    grid traversal (Amanatides & Woo): every cell the ray enters is checked in order. The
+    camera's own cell is skipped (the agent stands there), and so are cells whose entry point is
+    nearer than `min_range_m`. Returns the hit cell's centre (x, y) with z the ray's height at
+    that horizontal distance; None if nothing is hit within `max_range_m`, the ray leaves the
+    grid, or the bearing is vertical.
+    """
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    d = bearing_ray_world(box, intrinsics, T)
+    horiz = math.hypot(d[0], d[1])
+    if horiz < 1e-9:
+        return None
+    dx, dy = d[0] / horiz, d[1] / horiz
+    slope = d[2] / horiz  # dz per horizontal metre
+    spec = grid.spec
+    s = spec.cell_size_m
+    ox, oy = spec.origin_xy_m
+    px, py = T[0, 3], T[1, 3]
+    col = int(math.floor((px - ox) / s))
+    row = int(math.floor((py - oy) / s))
+    step_c = 1 if dx > 0 else -1
+    step_r = 1 if dy > 0 else -1
+    inf = math.inf
+    # Ray parameter t (horizontal metres) at the next vertical / horizontal grid line.
+    t_max_c = ((ox + (col + (step_c > 0)) * s) - px) / dx if abs(dx) > 1e-12 else inf
+    t_max_r = ((oy + (row + (step_r > 0)) * s) - py) / dy if abs(dy) > 1e-12 else inf
+    t_dc = s / abs(dx) if abs(dx) > 1e-12 else inf
+    t_dr = s / abs(dy) if abs(dy) > 1e-12 else inf
+    t_entry = 0.0
+    rows, cols = spec.shape
+    while True:
+        # advance to the next cell
+        if t_max_c < t_max_r:
+            t_entry, col, t_max_c = t_max_c, col + step_c, t_max_c + t_dc
+        else:
+            t_entry, row, t_max_r = t_max_r, row + step_r, t_max_r + t_dr
+        if t_entry > max_range_m:
+            return None
+        if not (0 <= row < rows and 0 <= col < cols):
+            # Outside the grid: the ray may still enter it later if the camera started outside.
+            inside_later = _may_enter(px, py, dx, dy, t_entry, spec)
+            if not inside_later:
+                return None
+            continue
+        if t_entry < min_range_m:
+            continue
+        if grid.labels[row, col] in (Label.CANDIDATE, Label.OCCLUSION):
+            cx, cy = spec.cell_to_world(np.array([row, col]))
+            dist = math.hypot(cx - px, cy - py)
+            return np.array([cx, cy, T[2, 3] + slope * dist])
+
+
+def _may_enter(px: float, py: float, dx: float, dy: float, t: float, spec) -> bool:
+    """Whether the ray from (px, py) beyond parameter t can still enter the grid's rectangle."""
+    x, y = px + dx * t, py + dy * t
+    x0, y0 = spec.origin_xy_m
+    x1, y1 = x0 + spec.shape[1] * spec.cell_size_m, y0 + spec.shape[0] * spec.cell_size_m
+    if (x < x0 and dx <= 0) or (x > x1 and dx >= 0) or (y < y0 and dy <= 0) or (y > y1 and dy >= 0):
+        return False
+    return True

@@ -1,0 +1,66 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from docking.destination import DestinationConfig, choose_destination, choose_destination_detailed, poses_seeing_column
+from mapping.grid import GridSpec
+from mapping.visibility import VisibilityCache
+from tests.docking.graphs import lattice_graph
+
+# 5 positions along x (0.0 .. 2.0 m, y = 0.25), 4 headings each: pose = ix*4 + k, k=0 faces +x.
+G = lattice_graph(5, 1, spacing_m=0.5, origin=(0.25, 0.25), n_headings=4)
+SPEC = GridSpec((0.0, 0.0), 0.5, (2, 8))  # cells 0.5 m; row 0 holds the poses' y
+TARGET_CELL = (0, 6)  # centre (3.25, 0.25)
+OTHER_CELL = (1, 1)  # centre (0.75, 0.75)
+
+
+def _visibility(seen_by: dict[tuple[int, int], list[int]]) -> VisibilityCache:
+    cells = sorted(int(SPEC.flat_index(np.array(rc))) for rc in seen_by)
+    dense = np.zeros((G.n_poses, len(cells)), dtype=bool)
+    for rc, poses in seen_by.items():
+        dense[poses, cells.index(int(SPEC.flat_index(np.array(rc))))] = True
+    return VisibilityCache.from_dense(np.array(cells), dense)
+
+
+def test_closest_facing_pose_among_those_seeing_the_target():
+    # Facing +x (k=0) from x = 0.25, 0.75, 1.25 sees the target; x = 1.75 facing +y sees it too
+    # (a wide lens, say) but does not face it; the x = 2.25 pose facing +x does not see it.
+    vis = _visibility({TARGET_CELL: [0, 4, 8, 13], OTHER_CELL: [1, 5]})
+    target = np.array([3.25, 0.25, 0.6])
+    choice = choose_destination_detailed(target, G, vis, SPEC)
+    assert (choice.pose, choice.rule) == (8, "sees-and-faces")
+    assert math.isclose(choice.distance_m, 2.0)
+    assert choice.heading_error_rad == 0.0
+
+
+def test_target_off_candidates_snaps_to_the_nearest_candidate():
+    vis = _visibility({TARGET_CELL: [0, 4], OTHER_CELL: [1, 5]})
+    # (3.6, 0.4) lies in cell (0, 7), no candidate: the target cell (0, 6) is 0.38 m away.
+    assert choose_destination((3.6, 0.4), G, vis, SPEC) == 4
+    far = DestinationConfig(snap_radius_m=0.1)
+    # Snapping refused: nobody "sees" it; the closest pose facing the point wins.
+    choice = choose_destination_detailed((3.6, 0.4), G, vis, SPEC, far)
+    assert choice.target_column == -1 and choice.rule == "faces" and choice.pose == 16
+
+
+def test_fallbacks_when_no_seeing_pose_faces_the_target():
+    vis = _visibility({TARGET_CELL: [1, 5], OTHER_CELL: [0]})  # seen only by poses facing +y
+    choice = choose_destination_detailed((3.25, 0.25), G, vis, SPEC)
+    assert choice.rule == "sees" and choice.pose == 5  # equal heading error, the closer one
+
+
+def test_admissible_mask_and_min_distance():
+    vis = _visibility({TARGET_CELL: [0, 4, 8], OTHER_CELL: [1]})
+    ok = np.ones(G.n_poses, dtype=bool)
+    ok[8] = False
+    assert choose_destination((3.25, 0.25), G, vis, SPEC, admissible=ok) == 4
+    assert choose_destination((3.25, 0.25), G, vis, SPEC, DestinationConfig(min_distance_m=2.6)) == 0
+
+
+def test_poses_seeing_column_is_the_transpose():
+    vis = _visibility({TARGET_CELL: [0, 4, 8], OTHER_CELL: [1, 4]})
+    indptr, poses = vis.poses_seeing()
+    for col in range(vis.n_candidates):
+        assert poses_seeing_column(vis, col).tolist() == poses[indptr[col] : indptr[col + 1]].tolist()

@@ -1,0 +1,83 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from docking.docker import Docker
+from docking.path import MoveGraph
+from mapping.posegraph import POMP_ACTIONS
+from tests.docking.test_destination import G, OTHER_CELL, SPEC, TARGET_CELL, _visibility
+
+VIS = _visibility({TARGET_CELL: [0, 4, 8], OTHER_CELL: [5]})
+A = np.array([3.25, 0.25, 0.5])  # seen facing +x; closest seeing pose is 8 (x = 1.25)
+B = np.array([0.75, 0.75, 0.5])  # seen only from pose 5 (x = 0.75 facing +y)
+TRANS = G.transitions(POMP_ACTIONS)
+
+
+def run(docker: Docker, start: int, detections: dict[int, np.ndarray | None], budget: int = 20) -> list[int]:
+    """Step the docker: at step t, a detection localised at detections[t] (if any). Returns poses."""
+    poses = [start]
+    for t in range(budget):
+        if t in detections:
+            docker.on_detection(detections[t], poses[-1])
+        action = docker.next_action(poses[-1])
+        if action is None:
+            break
+        poses.append(int(TRANS[poses[-1], action]))
+    return poses
+
+
+def test_single_detection_reaches_the_destination_on_a_shortest_path():
+    d = Docker(G, VIS, SPEC, replan=True)
+    poses = run(d, 0, {0: A})
+    assert poses == [0, 4, 8]
+    assert d.plan.destination == 8 and len(d.history) == 1
+    assert MoveGraph(G).distances_from(0)[8] == len(poses) - 1
+
+
+def test_pomp_replans_on_every_detection():
+    d = Docker(G, VIS, SPEC, replan=True)
+    poses = run(d, 0, {0: A, 1: B})
+    assert poses == [0, 4, 5]
+    assert [p.destination for p in d.history] == [8, 5]
+
+
+def test_partial_pomp_follows_the_first_plan():
+    d = Docker(G, VIS, SPEC, replan=False)
+    poses = run(d, 0, {0: A, 1: B})
+    assert poses == [0, 4, 8]
+    assert [p.destination for p in d.history] == [8]
+
+
+def test_no_detection_or_failed_localisation_keeps_the_plan():
+    d = Docker(G, VIS, SPEC, replan=True)
+    first = d.on_detection(A, 0)
+    assert d.on_detection(None, 0) is first
+    assert run(d, 0, {1: None}) == [0, 4, 8]
+    assert len(d.history) == 1
+
+
+def test_off_plan_pose_replans_to_the_same_destination():
+    d = Docker(G, VIS, SPEC, replan=False)
+    d.on_detection(A, 0)
+    # Pretend the agent ended up at x = 0.25 facing -x (pose 2): it must turn and drive to 8.
+    poses = run(d, 2, {})
+    assert poses[-1] == 8 and len(poses) - 1 == MoveGraph(G).distances_from(2)[8]
+
+
+def test_arrival_and_misuse():
+    d = Docker(G, VIS, SPEC, replan=True)
+    with pytest.raises(RuntimeError):
+        d.next_action(0)
+    assert not d.active
+    d.on_detection(A, 8)  # already at the destination
+    assert d.active and d.next_action(8) is None
+
+
+def test_destination_is_restricted_to_reachable_poses():
+    nxt = G.next_pose.copy()
+    nxt[[0, 1, 2, 3], :2] = -1  # poses at x = 0.25 cannot drive: only rotations
+    g = type(G)(G.image_names, G.position_xy_m, G.camera_z_m, G.heading_rad, nxt, G.position_id)
+    d = Docker(g, VIS, SPEC, replan=True)
+    plan = d.on_detection(A, 1)
+    assert plan.destination == 0 and plan.choice.rule == "sees-and-faces"

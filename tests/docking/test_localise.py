@@ -1,0 +1,122 @@
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from docking.localise import backproject_box, localise_from_bearing, localise_from_depth
+from mapping.avd import Box, CameraIntrinsics
+from mapping.grid import GridSpec, Label, LabelledGrid
+from tests.docking.graphs import T_world_cam
+
+K = CameraIntrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
+
+
+def world_of_pixel(T, u, v, z):
+    p = np.array([(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z])
+    return T[:3, :3] @ p + T[:3, 3]
+
+
+def test_closest_point_is_exact_backprojection():
+    T = T_world_cam(1.0, 2.0, 1.2, math.radians(30))
+    depth = np.full((48, 64), 3.0, dtype=np.float32)
+    depth[20:24, 40:44] = 1.5  # the object's front face
+    depth[21, 42] = 1.25  # its nearest point
+    depth[10:15, 10:15] = 0.0  # missing readings are ignored
+    box = Box(38, 18, 46, 26, 5, 1)
+    got = localise_from_depth(depth, box, K, T, percentile=0.0)
+    np.testing.assert_allclose(got, world_of_pixel(T, 42, 21, 1.25), atol=1e-9)
+
+
+def test_low_percentile_rejects_a_single_noisy_pixel():
+    T = T_world_cam(0.0, 0.0, 1.0, 0.0)
+    depth = np.zeros((48, 64), dtype=np.float32)
+    depth[10:30, 10:30] = 2.0  # 400 valid pixels at 2 m
+    depth[15, 15] = 0.4  # one spurious near reading
+    box = (10, 10, 29, 29)
+    assert np.isclose(np.linalg.norm(localise_from_depth(depth, box, K, T, percentile=0.0) - T[:3, 3]), 0.4, atol=0.05)
+    p = localise_from_depth(depth, box, K, T, percentile=2.0)
+    # Camera faces +x: the point's world x is its z-depth.
+    assert p[0] == pytest.approx(2.0)
+
+
+def test_no_valid_depth_gives_none_and_box_is_clipped():
+    T = T_world_cam(0.0, 0.0, 1.0, 0.0)
+    depth = np.zeros((48, 64), dtype=np.float32)
+    assert localise_from_depth(depth, Box(0, 0, 63, 47, 1, 1), K, T) is None
+    depth[47, 63] = 1.0
+    assert backproject_box(depth, (60, 40, 200, 200), K).shape == (1, 3)
+    assert localise_from_depth(depth, (60, 40, 200, 200), K, T, min_valid_px=2) is None
+
+
+def test_depth_at_another_resolution_scales_box_and_intrinsics():
+    T = T_world_cam(0.5, -1.0, 1.0, math.radians(-60))
+    full = np.full((48, 64), 4.0, dtype=np.float32)
+    full[20:22, 40:42] = 2.0
+    half = full[::2, ::2].copy()  # (24, 32): pixel (20, 10) covers full-res (40..41, 20..21)
+    got = localise_from_depth(half, Box(38, 18, 44, 24, 1, 1), K, T, percentile=0.0)
+    Kh = K.scaled_to(32, 24)
+    p = np.array([(20 - Kh.cx) / Kh.fx * 2.0, (10 - Kh.cy) / Kh.fy * 2.0, 2.0])
+    np.testing.assert_allclose(got, T[:3, :3] @ p + T[:3, 3], atol=1e-9)
+
+
+def _grid(labels_rc: dict[tuple[int, int], Label], shape=(10, 10), cell=0.5) -> LabelledGrid:
+    labels = np.zeros(shape, dtype=np.uint8)
+    for rc, lab in labels_rc.items():
+        labels[rc] = lab
+    return LabelledGrid(GridSpec((0.0, 0.0), cell, shape), labels)
+
+
+def test_bearing_hits_first_occlusion_straight_ahead():
+    # Camera at cell (4, 0) centre facing +x; an obstacle at (4, 6), a candidate behind it at (4, 8).
+    grid = _grid({(4, 6): Label.OCCLUSION, (4, 8): Label.CANDIDATE})
+    T = T_world_cam(0.25, 2.25, 1.0, 0.0)
+    box = Box(int(K.cx) - 3, 10, int(K.cx) + 4, 30, 1, 1)  # centre column 31.5 = cx
+    got = localise_from_bearing(box, K, T, grid, max_range_m=10.0)
+    np.testing.assert_allclose(got[:2], [3.25, 2.25])
+    assert localise_from_bearing(box, K, T, grid, max_range_m=2.5) is None  # entry at 2.75 m
+
+
+def test_bearing_to_the_right_turns_clockwise_and_skips_own_cell():
+    # Camera right is world -y when facing +x: a box 45 degrees right of centre looks along (1, -1).
+    grid = _grid({(6, 2): Label.OCCLUSION, (3, 5): Label.CANDIDATE, (2, 6): Label.OCCLUSION})
+    T = T_world_cam(1.25, 3.25, 1.0, 0.0)  # cell (6, 2), labelled OCCLUSION: skipped
+    u = K.cx + K.fx * math.tan(math.radians(45))
+    box = (u - 2, K.cy - 2, u + 2, K.cy + 2)
+    got = localise_from_bearing(box, K, T, grid, max_range_m=10.0)
+    np.testing.assert_allclose(got[:2], [2.75, 1.75])  # cell (3, 5)
+    assert got[2] == pytest.approx(1.0)  # level ray
+
+
+def test_bearing_leaving_the_grid_gives_none():
+    grid = _grid({(0, 0): Label.CANDIDATE})
+    T = T_world_cam(2.25, 2.25, 1.0, math.radians(90))
+    assert localise_from_bearing((30, 22, 33, 25), K, T, grid, max_range_m=100.0) is None
+
+
+def test_tiny_synthetic_scene_localisation_accuracy(request):
+    """End to end on the synthetic scene: localised point vs the ground-truth object centre."""
+    try:
+        scene_dir = request.getfixturevalue("tiny_scene")
+    except pytest.FixtureLookupError:
+        pytest.skip("tiny_scene fixture (synthetic scenes) not available in this checkout")
+    from mapping.avd import load_scene
+
+    scene = load_scene(scene_dir)
+    objects = json.loads((scene.root / "ground_truth" / "objects.json").read_text())
+    objects = objects if isinstance(objects, list) else list(objects.get("objects", objects.values()))
+    checked = 0
+    for obj in objects:
+        iid, centre = int(obj["id"]), np.asarray(obj["centre"] if "centre" in obj else obj["centre_xyz_m"], dtype=float)
+        # The frame where the object's box is largest (closest, least occluded).
+        frames = [(b.area_px, im.name, b) for im in scene.images for b in im.boxes if b.instance_id == iid]
+        if not frames:
+            continue
+        _, name, box = max(frames, key=lambda t: (t[0], t[1]))
+        p = localise_from_depth(scene.load_depth_m(name), box, scene.intrinsics, scene.image(name).T_world_cam)
+        assert p is not None
+        assert np.linalg.norm(p[:2] - centre[:2]) < 0.3, (obj, p)
+        checked += 1
+    assert checked >= 1
