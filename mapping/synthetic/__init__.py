@@ -1,0 +1,269 @@
+"""Synthetic AVD scenes: procedural apartments rendered into AVD's exact on-disk format.
+
+`make_scene` draws an apartment of a preset (``data_manifests/synthetic_presets.json``) from a seed,
+puts viewpoints on a lattice with AVD's move pointers, renders RGB-D frames headless with Open3D's
+RaycastingScene and writes (see ``data_manifests/synthetic_scenes.md`` for every file)::
+
+    OUT/jpg_rgb/<name>.jpg                 colour, JPEG
+    OUT/high_res_depth/<name[:13]>03.png   z-depth, uint16 mm, 0 = missing
+    OUT/annotations.json                   boxes and move pointers (AVD's format)
+    OUT/image_structs.mat                  COLMAP poses in AVD units and `scale` (AVD's format)
+    OUT/cameras.txt                        COLMAP PINHOLE intrinsics of the rendered size
+    OUT/present_instance_names.txt, OUT/instance_id_map.txt
+    OUT/AVDB/{destinations,initial_positions,shortest_paths}.json
+    OUT/ground_truth/{mesh.ply, objects.json, scene.json, poses.json, grid.npz}
+
+Everything is a function of (preset, seed, size, options): the same inputs give byte-identical
+annotations.json, image_structs.mat, depth PNGs and JPEGs. Frames: internal world z-up metres,
+floor at z = 0, which is what `mapping.avd.load_scene` reads back for these level cameras.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mapping.errors import ConfigError, PompError
+from mapping.synthetic.layout import PRESET_NAMES, Layout, build_layout, presets_manifest
+from mapping.synthetic.truth import DEFAULT_BAND_M, load_scene_json, true_grid
+
+__all__ = ["PRESET_NAMES", "SceneOptions", "SceneSummary", "make_scene", "true_grid", "load_scene_json", "DEFAULT_BAND_M"]
+
+
+@dataclass(frozen=True)
+class SceneOptions:
+    """Rendering and writing knobs of a synthetic scene (defaults: mild realism)."""
+
+    depth_noise_m_per_m2: float = 0.0012
+    """Std of Gaussian depth noise per squared metre of depth (Kinect-like: 1.2 mm at 1 m)."""
+    missing_depth_fraction: float = 0.002
+    """Fraction of depth pixels dropped at random (set to 0 = missing)."""
+    max_depth_m: float = 10.0
+    """Depth beyond this is missing (0), metres."""
+    no_colmap_pose_fraction: float = 0.03
+    """Fraction of images whose R, t, quat are empty in image_structs.mat (as in real AVD scenes)."""
+    scale_mm_per_unit: int = 300
+    """AVD's ``scale``: millimetres per AVD reconstruction unit."""
+    jpeg_quality: int = 90
+    """JPEG quality of the colour frames, 1-100."""
+    min_box_pixels: int = 2
+    """A target is annotated in a frame when at least this many of its pixels are visible."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.missing_depth_fraction < 1.0 or not 0.0 <= self.no_colmap_pose_fraction < 1.0:
+            raise ConfigError("missing_depth_fraction and no_colmap_pose_fraction must lie in [0, 1)")
+        if self.depth_noise_m_per_m2 < 0 or self.max_depth_m <= 0 or self.scale_mm_per_unit <= 0:
+            raise ConfigError("depth_noise_m_per_m2 must be >= 0; max_depth_m and scale_mm_per_unit > 0")
+        if not 1 <= self.jpeg_quality <= 100 or self.min_box_pixels < 1:
+            raise ConfigError("jpeg_quality must lie in 1..100 and min_box_pixels be >= 1")
+
+
+@dataclass(frozen=True)
+class SceneSummary:
+    """What `make_scene` wrote."""
+
+    out_dir: Path
+    preset: str
+    seed: int
+    n_positions: int
+    n_images: int
+    n_targets: int
+    n_boxes: int
+    seconds: float
+
+    def line(self) -> str:
+        return (
+            f"{self.preset} seed {self.seed}: {self.n_positions} positions, {self.n_images} images, "
+            f"{self.n_targets} targets, {self.n_boxes} boxes in {self.seconds:.1f} s"
+        )
+
+
+def _prepare_out(out_dir: Path, force: bool) -> Path:
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise PompError(f"{out_dir}: exists and is not a folder")
+        if any(out_dir.iterdir()) and not force:
+            raise PompError(f"{out_dir}: folder exists and is not empty (use --force to replace it)")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.parent / f".{out_dir.name}.partial-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    return tmp
+
+
+def _finish_out(tmp: Path, out_dir: Path) -> None:
+    if out_dir.exists():
+        shutil.rmtree(out_dir) if any(out_dir.iterdir()) else out_dir.rmdir()
+    os.replace(tmp, out_dir)
+
+
+def _dump(path: Path, data: object) -> None:
+    path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+
+
+def make_scene(
+    out_dir: str | Path,
+    preset: str = "easy",
+    seed: int = 0,
+    width: int = 320,
+    height: int = 180,
+    *,
+    force: bool = False,
+    progress: bool = False,
+    options: SceneOptions = SceneOptions(),
+) -> SceneSummary:
+    """Generate a synthetic AVD scene into `out_dir` (written beside it, then renamed into place).
+
+    Args:
+        out_dir: the scene folder to create; an existing non-empty one needs `force`.
+        preset: ``tiny`` (~15 positions, for tests), ``easy`` (a kitchen), ``medium`` (living room
+            and open kitchen), ``hard`` (large living room, half-open kitchen, dining area).
+        seed: seeds every random choice (furniture jitter, colours, targets, headings, noise, the
+            benchmark's start images).
+        width, height: rendered image size in pixels (AVD's 16:9 keeps the intrinsics' aspect).
+        force: replace an existing non-empty `out_dir`.
+        progress: show a tqdm progress bar while rendering.
+        options: realism and format knobs.
+
+    Raises:
+        ConfigError: unknown preset or bad size/options. PompError: `out_dir` not writable/empty.
+    """
+    import cv2
+    import trimesh  # noqa: F401  (imported by geometry; fail here with a clear trace if missing)
+    from tqdm import tqdm
+
+    from mapping.synthetic.avd_writer import (
+        depth_name,
+        image_name,
+        scaled_intrinsics,
+        write_annotations,
+        write_cameras_txt,
+        write_image_structs,
+        write_instance_files,
+    )
+    from mapping.synthetic.benchmark_files import benchmark_files
+    from mapping.synthetic.geometry import scene_mesh
+    from mapping.synthetic.lattice import build_viewpoints
+    from mapping.synthetic.render import SceneRenderer, degrade_depth, depth_to_png_mm, instance_boxes
+
+    t0 = time.perf_counter()
+    if preset not in PRESET_NAMES:
+        raise ConfigError(f"unknown preset {preset!r}; valid: {list(PRESET_NAMES)}")
+    if not (16 <= width <= 4096 and 9 <= height <= 4096):
+        raise ConfigError(f"image size {width}x{height} out of range (16..4096 x 9..4096)")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    out_dir = Path(out_dir)
+    ss_layout, ss_views, ss_poses, ss_render, ss_bench = np.random.SeedSequence(int(seed)).spawn(5)
+    layout: Layout = build_layout(preset, np.random.default_rng(ss_layout), int(seed))
+    views = build_viewpoints(layout, np.random.default_rng(ss_views))
+    k = scaled_intrinsics(width, height)
+    n = views.n_images
+    names = [image_name(layout.scene_number, i + 1) for i in range(n)]
+    poses = np.stack([views.T_world_cam(i) for i in range(n)])
+    rng_poses = np.random.default_rng(ss_poses)
+    n_missing = int(round(options.no_colmap_pose_fraction * n))
+    no_colmap = np.zeros(n, dtype=bool)
+    no_colmap[rng_poses.choice(n, size=n_missing, replace=False)] = True
+
+    tmp = _prepare_out(out_dir, force)
+    try:
+        (tmp / "jpg_rgb").mkdir()
+        (tmp / "high_res_depth").mkdir()
+        renderer = SceneRenderer(layout, k, texture_seed=int(seed))
+        instance_of_solid = np.array([s.instance_id if s.kind == "target" else -1 for s in layout.solids], dtype=np.int64)
+        rng_render = np.random.default_rng(ss_render)
+        boxes: list[list[list[int]]] = [[] for _ in range(n)]
+        n_pos = len(views.positions_xy_m)
+        for p in tqdm(range(n_pos), desc=f"rendering {preset}", unit="position", disable=not progress):
+            idx = np.flatnonzero(views.position_of == p)
+            batch = renderer.render(poses[idx])
+            for b, i in enumerate(idx):
+                boxes[i] = instance_boxes(batch.solid_index[b], instance_of_solid, options.min_box_pixels)
+                depth = degrade_depth(batch.depth_m[b], rng_render, options.depth_noise_m_per_m2, options.missing_depth_fraction, options.max_depth_m)
+                cv2.imwrite(str(tmp / "high_res_depth" / depth_name(names[i])), depth_to_png_mm(depth))
+                cv2.imwrite(str(tmp / "jpg_rgb" / names[i]), np.ascontiguousarray(batch.rgb[b][:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(options.jpeg_quality)])
+
+        write_annotations(tmp / "annotations.json", names, boxes, views.next_image)
+        write_image_structs(tmp / "image_structs.mat", names, poses, views.next_image, no_colmap, int(options.scale_mm_per_unit))
+        write_cameras_txt(tmp / "cameras.txt", k)
+        instances = presets_manifest()["instances"]
+        write_instance_files(tmp, instances, [t.name for t in layout.targets])
+
+        targets = layout.targets
+        solid_idx = [layout.solids.index(t) for t in targets]
+        bench = benchmark_files(targets, solid_idx, renderer, poses, names, boxes, views.next_image, np.random.default_rng(ss_bench))
+        (tmp / "AVDB").mkdir()
+        for key in ("destinations", "initial_positions", "shortest_paths"):
+            _dump(tmp / "AVDB" / f"{key}.json", bench[key])
+
+        gt = tmp / "ground_truth"
+        gt.mkdir()
+        scene_json = _scene_json(layout, views, k, options, width, height)
+        _dump(gt / "scene.json", scene_json)
+        _dump(gt / "objects.json", [_object_json(t) for t in targets])
+        _dump(gt / "poses.json", {names[i]: {"T_world_cam": np.round(poses[i], 12).tolist(), "position_index": int(views.position_of[i]), "heading_index": int(views.heading_index[i])} for i in range(n)})
+        scene_mesh(layout).export(str(gt / "mesh.ply"))
+        true_grid(scene_json).save_npz(str(gt / "grid.npz"))
+        _finish_out(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return SceneSummary(out_dir, preset, int(seed), n_pos, n, len(layout.targets), int(sum(len(b) for b in boxes)), time.perf_counter() - t0)
+
+
+def _object_json(t) -> dict:
+    return {
+        "name": t.name,
+        "id": t.instance_id,
+        "shape": t.shape,
+        "centre_m": [round(float(v), 6) for v in t.centre_m],
+        "size_m": [round(float(v), 6) for v in t.size_m],
+        "top_z_m": round(float(t.max_xyz_m[2]), 6),
+        "surface": t.surface,
+    }
+
+
+def _scene_json(layout: Layout, views, k, options: SceneOptions, width: int, height: int) -> dict:
+    p = layout.params
+    band = tuple(float(v) for v in p["map_band_m"])
+    return {
+        "format": "pomp-synthetic-scene",
+        "version": 1,
+        "preset": layout.preset,
+        "seed": layout.seed,
+        "scene_number": layout.scene_number,
+        "image_size": [int(width), int(height)],
+        "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
+        "floor_z_m": 0.0,
+        "camera_height_m": float(p["camera_height_m"]),
+        "footprint_radius_m": float(p["footprint_radius_m"]),
+        "clearance_m": float(p["clearance_m"]),
+        "lattice_step_m": float(p["lattice_step_m"]),
+        "map_band_m": list(band),
+        "wall_height_m": float(p["wall_height_m"]),
+        "interior": {
+            "size_m": list(layout.size_m),
+            "rooms": [{"name": r.name, "kind": r.kind, "min_xy_m": list(r.min_xy_m), "max_xy_m": list(r.max_xy_m)} for r in layout.rooms],
+        },
+        "furniture": [
+            {
+                "name": s.name, "category": s.category, "min_xyz_m": list(s.min_xyz_m), "max_xyz_m": list(s.max_xyz_m),
+                "height_m": float(s.max_xyz_m[2]), "cut_by_band": bool(s.max_xyz_m[2] > band[0] and s.min_xyz_m[2] < band[1]),
+            }
+            for s in layout.solids if s.kind == "furniture"
+        ],
+        "solids": [s.to_json() for s in layout.solids],
+        "viewpoints_xy_m": np.round(views.positions_xy_m, 9).tolist(),
+        "n_positions": int(len(views.positions_xy_m)),
+        "n_images": int(views.n_images),
+        "options": dataclasses.asdict(options),
+    }
