@@ -82,6 +82,38 @@ class Docker:
         self._cursor = 0
 
     @property
+    def destination(self) -> int | None:
+        """Destination pose of the plan in force, None before any plan."""
+        return None if self.plan is None else self.plan.destination
+
+    @property
+    def destination_image(self) -> str | None:
+        """Image name of the destination pose, None before any plan."""
+        return None if self.plan is None else self.pose_graph.image_names[self.plan.destination]
+
+    @property
+    def target_xy_m(self) -> np.ndarray | None:
+        """World (2,) x-y of the localised target of the plan in force, metres; None before any plan."""
+        return None if self.plan is None else self.plan.target_xyz[:2].copy()
+
+    @property
+    def destination_xy_m(self) -> np.ndarray | None:
+        """World (2,) x-y of the destination camera centre, metres; None before any plan."""
+        return None if self.plan is None else self.pose_graph.position_xy_m[self.plan.destination].copy()
+
+    def path_xy_m(self, pose: int) -> np.ndarray:
+        """World float64 (M, 2) x-y of the poses still ahead on the plan from `pose` (included), metres.
+
+        The plan's remainder if `pose` lies on it, else the straight segment to the destination;
+        empty (0, 2) before any plan.
+        """
+        if self.plan is None:
+            return np.zeros((0, 2))
+        poses = self.plan.poses
+        ahead = list(poses[poses.index(pose):]) if pose in poses else [int(pose), self.plan.destination]
+        return self.pose_graph.position_xy_m[ahead].copy()
+
+    @property
     def active(self) -> bool:
         """True once a plan exists (the episode is docking, no longer exploring)."""
         return self.plan is not None

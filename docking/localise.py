@@ -30,6 +30,8 @@ from mapping.grid import Label, LabelledGrid
 
 #: Default range percentile of `localise_from_depth` (see the module docstring).
 DEFAULT_PERCENTILE = 2.0
+#: Default reach of `localise_from_bearing`, metres (beyond a room's size, Kinect-1 sees < 10 m).
+DEFAULT_BEARING_RANGE_M = 10.0
 
 
 def box_corners(box: Any) -> tuple[float, float, float, float]:
@@ -123,7 +125,7 @@ def localise_from_bearing(
     intrinsics: CameraIntrinsics,
     T_world_cam: np.ndarray,
     grid: LabelledGrid,
-    max_range_m: float,
+    max_range_m: float = DEFAULT_BEARING_RANGE_M,
     min_range_m: float = 0.0,
 ) -> np.ndarray | None:
     """World (3,) point where the box-centre bearing first meets a CANDIDATE or OCCLUSION cell.
