@@ -27,6 +27,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,7 +35,11 @@ from mapping.errors import ConfigError, PompError
 from mapping.synthetic.layout import PRESET_NAMES, Layout, build_layout, presets_manifest
 from mapping.synthetic.truth import DEFAULT_BAND_M, load_scene_json, true_grid
 
-__all__ = ["PRESET_NAMES", "SceneOptions", "SceneSummary", "make_scene", "true_grid", "load_scene_json", "DEFAULT_BAND_M"]
+if TYPE_CHECKING:
+    from mapping.synthetic.lattice import Viewpoints
+    from mapping.synthetic.render import Intrinsics
+
+__all__ = ["PRESET_NAMES", "SceneOptions", "ScenePlan", "SceneSummary", "make_scene", "plan_scene", "true_grid", "load_scene_json", "DEFAULT_BAND_M"]
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,52 @@ def _dump(path: Path, data: object) -> None:
     path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
+@dataclass(frozen=True)
+class ScenePlan:
+    """Everything about a synthetic scene that is decided before rendering (a function of the seed).
+
+    Attributes:
+        layout: the apartment's solids.
+        views: lattice positions, headings and AVD moves (image indices).
+        intrinsics: the rendered camera (AVD Kinect scaled to the image size).
+        names: (N,) AVD image names, in image-index order.
+        poses: float64 (N, 4, 4) T_world_cam of each image (internal z-up frame, metres).
+        no_colmap: bool (N,) images written without R, t, quat (like some real AVD images).
+        seeds: the five child seed sequences (layout, views, poses, render noise, benchmark).
+    """
+
+    layout: Layout
+    views: "Viewpoints"
+    intrinsics: "Intrinsics"
+    names: list[str]
+    poses: np.ndarray
+    no_colmap: np.ndarray
+    seeds: tuple[np.random.SeedSequence, ...]
+
+
+def plan_scene(preset: str, seed: int = 0, width: int = 320, height: int = 180, options: SceneOptions = SceneOptions()) -> ScenePlan:
+    """The layout, viewpoints, names and poses `make_scene` would write for these arguments."""
+    from mapping.synthetic.avd_writer import image_name, scaled_intrinsics
+    from mapping.synthetic.lattice import build_viewpoints
+
+    if preset not in PRESET_NAMES:
+        raise ConfigError(f"unknown preset {preset!r}; valid: {list(PRESET_NAMES)}")
+    if not (16 <= width <= 4096 and 9 <= height <= 4096):
+        raise ConfigError(f"image size {width}x{height} out of range (16..4096 x 9..4096)")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    seeds = tuple(np.random.SeedSequence(int(seed)).spawn(5))
+    layout = build_layout(preset, np.random.default_rng(seeds[0]), int(seed))
+    views = build_viewpoints(layout, np.random.default_rng(seeds[1]))
+    n = views.n_images
+    names = [image_name(layout.scene_number, i + 1) for i in range(n)]
+    poses = np.stack([views.T_world_cam(i) for i in range(n)])
+    no_colmap = np.zeros(n, dtype=bool)
+    n_missing = int(round(options.no_colmap_pose_fraction * n))
+    no_colmap[np.random.default_rng(seeds[2]).choice(n, size=n_missing, replace=False)] = True
+    return ScenePlan(layout, views, scaled_intrinsics(width, height), names, poses, no_colmap, seeds)
+
+
 def make_scene(
     out_dir: str | Path,
     preset: str = "easy",
@@ -137,13 +188,10 @@ def make_scene(
         ConfigError: unknown preset or bad size/options. PompError: `out_dir` not writable/empty.
     """
     import cv2
-    import trimesh  # noqa: F401  (imported by geometry; fail here with a clear trace if missing)
     from tqdm import tqdm
 
     from mapping.synthetic.avd_writer import (
         depth_name,
-        image_name,
-        scaled_intrinsics,
         write_annotations,
         write_cameras_txt,
         write_image_structs,
@@ -151,28 +199,14 @@ def make_scene(
     )
     from mapping.synthetic.benchmark_files import benchmark_files
     from mapping.synthetic.geometry import scene_mesh
-    from mapping.synthetic.lattice import build_viewpoints
     from mapping.synthetic.render import SceneRenderer, degrade_depth, depth_to_png_mm, instance_boxes
 
     t0 = time.perf_counter()
-    if preset not in PRESET_NAMES:
-        raise ConfigError(f"unknown preset {preset!r}; valid: {list(PRESET_NAMES)}")
-    if not (16 <= width <= 4096 and 9 <= height <= 4096):
-        raise ConfigError(f"image size {width}x{height} out of range (16..4096 x 9..4096)")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
     out_dir = Path(out_dir)
-    ss_layout, ss_views, ss_poses, ss_render, ss_bench = np.random.SeedSequence(int(seed)).spawn(5)
-    layout: Layout = build_layout(preset, np.random.default_rng(ss_layout), int(seed))
-    views = build_viewpoints(layout, np.random.default_rng(ss_views))
-    k = scaled_intrinsics(width, height)
+    plan = plan_scene(preset, seed, width, height, options)
+    layout, views, k, names, poses, no_colmap = plan.layout, plan.views, plan.intrinsics, plan.names, plan.poses, plan.no_colmap
     n = views.n_images
-    names = [image_name(layout.scene_number, i + 1) for i in range(n)]
-    poses = np.stack([views.T_world_cam(i) for i in range(n)])
-    rng_poses = np.random.default_rng(ss_poses)
-    n_missing = int(round(options.no_colmap_pose_fraction * n))
-    no_colmap = np.zeros(n, dtype=bool)
-    no_colmap[rng_poses.choice(n, size=n_missing, replace=False)] = True
+    ss_render, ss_bench = plan.seeds[3], plan.seeds[4]
 
     tmp = _prepare_out(out_dir, force)
     try:

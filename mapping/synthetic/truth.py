@@ -7,8 +7,9 @@ Given ``ground_truth/scene.json`` (solids, rooms, viewpoint positions) and a z-b
   cylinder's disc. Targets are left out by default: they are the hidden state the search looks
   for, and at the default band they lie wholly below it anyway (their tops are capped just under
   0.95 m); ``include_targets=True`` adds those that the band cuts.
-- EMPTY: cells whose centre lies within ``footprint_radius_m`` of a viewpoint position (and the
-  cell holding each viewpoint), where not OCCLUSION.
+- EMPTY: cells whose square overlaps the agent's footprint disc (radius ``footprint_radius_m``)
+  at some viewpoint position, plus the cell holding each viewpoint, where not OCCLUSION. With the
+  0.3 m lattice and 0.15 m radius the discs' cells join up into the free space the agent crosses.
 - CANDIDATE: the remaining cells whose centre lies inside the apartment interior (the union of the
   room rectangles), whether or not some view happens to see them.
 - UNKNOWN: everything else (outside the apartment).
@@ -111,7 +112,7 @@ def true_grid(
     empty = np.zeros(spec.shape, dtype=bool)
     views = np.asarray(sj["viewpoints_xy_m"], dtype=np.float64).reshape(-1, 2)
     for v in views:
-        empty |= np.hypot(centres[..., 0] - v[0], centres[..., 1] - v[1]) <= radius + 1e-9
+        empty |= _disc_mask(spec, v, radius)
     rc = spec.world_to_cell(views)
     inside = spec.contains(rc)
     empty[rc[inside, 0], rc[inside, 1]] = True
