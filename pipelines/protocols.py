@@ -1,0 +1,262 @@
+"""Evaluation protocols: which (scene, target, start image) triples an evaluation runs.
+
+Two protocols, both returning plain `ProtocolEpisode` triples per scene (methods, detectors and
+sweep ratios are crossed with them later, in `pipelines.evaluate`):
+
+- ``avdb`` (AVD benchmark, Ammirato et al. 2017, as used by the POMP paper): every instance present
+  in the scene (annotated in at least one image) is a target in turn. Start images are the scene's
+  ``AVDB/initial_positions.json`` where the scene ships it (synthetic scenes), otherwise a seeded
+  sample of the scene's images that do not already show the target (the real AVDB files are not
+  public).
+- ``eat`` (Schmid et al., "Explore, Approach, and Terminate", IROS 2019): its five targets, each
+  searched as its equivalence group where it belongs to one. For real scenes the episodes are the
+  rows of the EAT test list (``eat_test_setups/exploration_familiar_objects_familiar_scenes.csv``
+  under the AVD root); for scenes the list does not cover (synthetic ones) the starts come as for
+  ``avdb``.
+
+Every random choice draws from a generator seeded by `derive_seed` from the user's seed and names,
+so the same seed gives the same episode list on every machine.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from data_manifests import load_manifest
+from mapping.errors import DataError
+
+PROTOCOLS = ("avdb", "eat")
+DIFFICULTY_ORDER = ("easy", "medium", "hard")
+
+
+def derive_seed(*parts: Any, bits: int = 31) -> int:
+    """A non-negative integer seed from any JSON-able parts (sha256 of their JSON; stable across runs)."""
+    text = json.dumps(list(parts), sort_keys=True, separators=(",", ":"), default=str)
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") % (1 << bits)
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """Settings of the protocols (``pomp-eval --config FILE`` / ``--set key=value``)."""
+
+    eat_max_steps: int = 125
+    """Move budget of an ``eat`` episode (the EAT protocol allows 125 steps)."""
+    avdb_max_steps: int = 100
+    """Move budget of an ``avdb`` episode."""
+    starts_per_target: int = 10
+    """Start images sampled per target where the scene has no list of its own (real scenes under
+    ``avdb``, synthetic scenes under ``eat`` without initial positions)."""
+    eat_episode_list: str = "exploration"
+    """Which EAT list of ``data_manifests/eat.json`` ``episode_files`` to read (``exploration`` or
+    ``approaching``)."""
+
+    def max_steps(self, protocol: str) -> int:
+        return self.eat_max_steps if protocol == "eat" else self.avdb_max_steps
+
+
+@dataclass(frozen=True, eq=False)
+class SceneInfo:
+    """What the protocols need to know about the scene behind a bundle.
+
+    Attributes:
+        bundle_dir: the map bundle directory, absolute.
+        scene: scene name (``Home_005_2``, or the synthetic scene's folder name).
+        difficulty: ``easy`` / ``medium`` / ``hard`` (the POMP paper's label, or the synthetic
+            preset), another preset name, or ``unknown``.
+        scene_dir: the AVD scene folder the bundle was built from.
+        image_names: the bundle's poses (AVD image names), sorted.
+        instances: instance names annotated in at least one image, sorted.
+        images_showing: instance name → names of images with a box of it.
+        instance_ids: instance name → AVD instance id.
+        initial_positions: ``AVDB/initial_positions.json`` (instance → start images), or None.
+    """
+
+    bundle_dir: str
+    scene: str
+    difficulty: str
+    scene_dir: Path
+    image_names: tuple[str, ...]
+    instances: tuple[str, ...]
+    images_showing: dict[str, frozenset[str]] = field(default_factory=dict)
+    instance_ids: dict[str, int] = field(default_factory=dict)
+    initial_positions: dict[str, tuple[str, ...]] | None = None
+
+
+@dataclass(frozen=True, order=True)
+class ProtocolEpisode:
+    """One (scene, target, start image) triple of a protocol."""
+
+    scene: str
+    target: str
+    start_image: str
+
+
+def _difficulty(scene_name: str, scene_dir: Path) -> str:
+    truth = scene_dir / "ground_truth" / "scene.json"
+    if truth.is_file():
+        try:
+            preset = json.loads(truth.read_text()).get("preset")
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DataError(f"{truth}: unreadable ({exc})") from None
+        return str(preset) if preset else "unknown"
+    info = load_manifest("avd_scenes")["scenes"].get(scene_name, {})
+    return str(info.get("difficulty", "unknown"))
+
+
+def _initial_positions(scene_dir: Path) -> dict[str, tuple[str, ...]] | None:
+    path = scene_dir / "AVDB" / "initial_positions.json"
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: unreadable ({exc})") from None
+    if not isinstance(data, dict) or not all(isinstance(v, list) for v in data.values()):
+        raise DataError(f"{path}: expected {{instance_name: [start images]}}")
+    return {str(k): tuple(str(x) for x in v) for k, v in data.items()}
+
+
+def scene_info_from_scene(bundle_dir: str | Path, scene_dir: str | Path, image_names: tuple[str, ...] | None = None, scene_name: str | None = None) -> SceneInfo:
+    """`SceneInfo` read from the AVD scene folder (``image_names`` default: all the scene's images)."""
+    from mapping.avd import load_scene
+
+    scene = load_scene(scene_dir)
+    showing: dict[str, set[str]] = {}
+    for im in scene.images:
+        for b in im.boxes:
+            name = scene.instance_names.get(b.instance_id)
+            if name is not None:
+                showing.setdefault(name, set()).add(im.name)
+    present = set(scene.present_instances) & set(showing)
+    name = scene_name or scene.name
+    return SceneInfo(
+        bundle_dir=str(Path(bundle_dir).resolve()),
+        scene=name,
+        difficulty=_difficulty(name, Path(scene_dir)),
+        scene_dir=Path(scene_dir),
+        image_names=tuple(sorted(image_names if image_names is not None else (im.name for im in scene.images))),
+        instances=tuple(sorted(present)),
+        images_showing={k: frozenset(v) for k, v in showing.items()},
+        instance_ids=dict(scene.instance_ids),
+        initial_positions=_initial_positions(Path(scene_dir)),
+    )
+
+
+def scene_info(bundle_dir: str | Path) -> SceneInfo:
+    """`SceneInfo` of a map bundle (its manifest names the scene folder it was built from)."""
+    from mapping.bundle import load_bundle
+
+    bundle = load_bundle(bundle_dir)
+    return scene_info_from_scene(bundle_dir, bundle.scene_dir, tuple(bundle.pose_graph.image_names), bundle.scene_name or None)
+
+def _sample_starts(info: SceneInfo, target: str, n: int, seed: int) -> list[str]:
+    """`n` images that do not show `target` (fewer if the scene has fewer), seeded by scene and target."""
+    showing = info.images_showing.get(target, frozenset())
+    pool = [im for im in info.image_names if im not in showing]
+    rng = np.random.default_rng(derive_seed(seed, "starts", info.scene, target))
+    picks = rng.choice(len(pool), size=min(n, len(pool)), replace=False) if pool else []
+    return [pool[i] for i in sorted(int(i) for i in picks)]
+
+
+def eat_target_name(instance: str, instance_ids: dict[str, int]) -> str:
+    """The EAT target searched for `instance`: its equivalence group's name where it has one."""
+    groups = load_manifest("eat")["equivalence_groups"]
+    iid = instance_ids.get(instance)
+    for group, ids in sorted(groups.items()):
+        if iid is not None and iid in ids:
+            return group
+    return instance
+
+
+def read_eat_list(avd_root: Path, which: str = "exploration") -> list[tuple[str, str, str]]:
+    """Rows (scene, target instance, start image) of an EAT test list under `avd_root`."""
+    manifest = load_manifest("eat")
+    files = manifest["episode_files"]
+    if which not in files:
+        raise DataError(f"EAT list {which!r} unknown; valid: {sorted(files)}")
+    path = avd_root / files[which]
+    if not path.is_file():
+        raise DataError(f"{path}: EAT episode list not found (set POMP_AVD_ROOT to the AVD root)")
+    rows = []
+    with path.open(newline="") as fh:
+        for i, row in enumerate(csv.reader(fh)):
+            if not row or row[0].strip() == manifest["csv_columns"][0]:
+                continue
+            if len(row) != 3:
+                raise DataError(f"{path}:{i + 1}: expected scene,target,start_image; got {row}")
+            rows.append((row[0].strip(), row[1].strip(), row[2].strip()))
+    return rows
+
+
+def _eat_roots(info: SceneInfo) -> list[Path]:
+    from mapping.datasets import default_avd_root
+
+    roots = [default_avd_root(), info.scene_dir.parent]
+    return [r for i, r in enumerate(roots) if r not in roots[:i]]
+
+
+def protocol_episodes(protocol: str, info: SceneInfo, cfg: ProtocolConfig = ProtocolConfig(), seed: int = 0) -> list[ProtocolEpisode]:
+    """The protocol's episode list for one scene, sorted (target, start image)."""
+    if protocol not in PROTOCOLS:
+        raise DataError(f"protocol {protocol!r} is not one of {PROTOCOLS}")
+    images = set(info.image_names)
+    out: list[ProtocolEpisode] = []
+    if protocol == "avdb":
+        for target in info.instances:
+            if info.initial_positions is not None:
+                starts = [s for s in info.initial_positions.get(target, ()) if s in images]
+            else:
+                starts = _sample_starts(info, target, cfg.starts_per_target, seed)
+            out += [ProtocolEpisode(info.scene, target, s) for s in starts]
+        return sorted(set(out))
+
+    targets = [t for t in load_manifest("eat")["targets"]]
+    listed: list[tuple[str, str, str]] = []
+    for root in _eat_roots(info):
+        path = root / load_manifest("eat")["episode_files"].get(cfg.eat_episode_list, "")
+        if path.is_file():
+            listed = [r for r in read_eat_list(root, cfg.eat_episode_list) if r[0] == info.scene]
+            break
+    if listed:
+        missing = sorted({s for _, _, s in listed if s not in images})
+        if missing:
+            raise DataError(f"{info.bundle_dir}: {len(missing)} EAT start images are not poses of the bundle, e.g. {missing[0]!r}")
+        out = [ProtocolEpisode(info.scene, eat_target_name(t, info.instance_ids), s) for _, t, s in listed]
+        return sorted(set(out))
+    for instance in targets:
+        if instance not in info.instances:
+            continue
+        if info.initial_positions is not None and info.initial_positions.get(instance):
+            starts = [s for s in info.initial_positions[instance] if s in images]
+        else:
+            starts = _sample_starts(info, instance, cfg.starts_per_target, seed)
+        out += [ProtocolEpisode(info.scene, eat_target_name(instance, info.instance_ids), s) for s in starts]
+    return sorted(set(out))
+
+
+def sample_episodes(episodes: list[ProtocolEpisode], n: int | None, seed: int) -> list[ProtocolEpisode]:
+    """At most `n` episodes per scene: a seeded sample (same for every method), in list order."""
+    if n is None:
+        return list(episodes)
+    if n < 0:
+        raise DataError(f"--episodes must be >= 0, got {n}")
+    by_scene: dict[str, list[ProtocolEpisode]] = {}
+    for e in episodes:
+        by_scene.setdefault(e.scene, []).append(e)
+    out: list[ProtocolEpisode] = []
+    for scene in sorted(by_scene):
+        eps = by_scene[scene]
+        if len(eps) <= n:
+            out += eps
+            continue
+        rng = np.random.default_rng(derive_seed(seed, "episodes", scene))
+        picks = sorted(int(i) for i in rng.choice(len(eps), size=n, replace=False))
+        out += [eps[i] for i in picks]
+    return out
