@@ -109,6 +109,8 @@ def plan_episodes(
         raise PompError(f"method {bad[0] if bad else ''!r} is not one of {METHODS}")
     if sweep is not None and sweep not in SWEEPS:
         raise PompError(f"sweep {sweep!r} is not one of {SWEEPS}")
+    if sweep is not None and detector != "gt":
+        raise PompError(f"--sweep corrupts the ground-truth detector (noisy:...); --detector must be gt, got {detector!r}")
     names = [i.scene for i in infos]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:

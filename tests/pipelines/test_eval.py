@@ -106,6 +106,8 @@ def test_bad_inputs_are_pomp_errors():
         plan_episodes(fake_infos(), "avdb", ["pomp", "greedy"])
     with pytest.raises(PompError, match="protocol"):
         plan_episodes(fake_infos(), "avd", ["pomp"])
+    with pytest.raises(PompError, match="must be gt"):
+        plan_episodes(fake_infos(), "avdb", ["pomp"], detector="file:x.json", sweep="missing")
     with pytest.raises(PompError, match="more than one bundle"):
         plan_episodes(fake_infos() + fake_infos()[:1], "avdb", ["pomp"])
 
