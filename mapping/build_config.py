@@ -55,9 +55,14 @@ class SliceConfig:
     band_m: tuple[float, float] = (0.95, 1.25)
     """Height band [low, high] above the floor cut for OCCLUSION, metres (the camera is at ~1.0 m)."""
     footprint_radius_m: float = 0.15
-    """Agent footprint radius: cells whose centre lies this close to a viewpoint are EMPTY, metres."""
+    """Agent footprint radius: cells whose square overlaps this disc around a viewpoint are EMPTY, metres."""
     min_points_per_cell: int = 1
     """Band triangles' samples needed in a cell to mark it OCCLUSION."""
+    surface_offset_m: float = 0.03
+    """Band triangles are moved this far into the solid (against their normal) before
+    rasterising, so a surface on a cell boundary marks the solid's cell, metres."""
+    fill_enclosed: bool = True
+    """Fill observed regions cut off from every viewpoint by OCCLUSION (obstacles' unseen insides)."""
     observed_close_cells: int = 1
     """Morphological closing radius (cells) of the observed extent before filling its holes."""
     margin_cells: int = 3
@@ -71,7 +76,7 @@ class PosegraphSliceConfig:
     cell_size_m: float = 0.1
     """Edge of a grid cell, metres."""
     footprint_radius_m: float = 0.15
-    """Agent footprint radius: cells whose centre lies this close to a viewpoint are EMPTY, metres."""
+    """Agent footprint radius: cells whose square overlaps this disc around a viewpoint are EMPTY, metres."""
     candidate_band_m: float = 0.6
     """Width of the CANDIDATE band around the free space, metres; everything beyond is OCCLUSION."""
     margin_cells: int = 2
@@ -90,6 +95,8 @@ class VisibilityConfig:
     """Torch device: ``auto`` (cuda if available, else cpu), ``cpu`` or ``cuda``."""
     chunk_elements: int = 1 << 24
     """Upper bound on the elements of one chunk's line-of-sight tensor (bounds memory)."""
+    threads: int = 1
+    """Torch CPU threads while computing (0 = torch's default); one beats an oversubscribed pool."""
 
 
 @dataclass(frozen=True)

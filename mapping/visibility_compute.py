@@ -43,6 +43,8 @@ def compute_visibility(
     range_m: tuple[float, float],
     device: str = "auto",
     chunk_elements: int = 1 << 24,
+    threads: int = 1,
+    position_id: np.ndarray | None = None,
 ) -> VisibilityCache:
     """The visibility cache of `grid`'s candidate cells from N poses.
 
@@ -54,10 +56,29 @@ def compute_visibility(
         range_m: (min, max) distance from camera centre to cell centre, metres.
         device: torch device, or ``auto``.
         chunk_elements: bound on the elements of one line-of-sight tensor.
+        threads: torch CPU threads while computing (0 = leave torch's setting); one thread is
+            faster than an oversubscribed pool on a small shared machine.
+        position_id: optional int (N,) physical position of each pose (`PoseGraph.position_id`).
+            When given, line of sight is traced once per position from the mean of its camera
+            centres (real AVD's views of one spot differ by centimetres); field of view and range
+            still use each camera's own centre. Without it, poses share a trace only when their
+            centres coincide.
 
     Returns:
         CSR cache, rows in pose order, columns = ``grid.candidate_cells``.
     """
+    import torch
+
+    previous = torch.get_num_threads()
+    if threads > 0:
+        torch.set_num_threads(threads)
+    try:
+        return _compute(grid, position_xy_m, heading_rad, hfov_rad, range_m, device, chunk_elements, position_id)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _compute(grid, position_xy_m, heading_rad, hfov_rad, range_m, device, chunk_elements, position_id) -> VisibilityCache:
     import torch
 
     dev = torch.device(resolve_device(device))
@@ -75,8 +96,15 @@ def compute_visibility(
 
     # Grid coordinates (u along columns/x, v along rows/y), in cells.
     uv_pos = np.stack([(pos[:, 0] - ox) / s, (pos[:, 1] - oy) / s], axis=1)
-    uniq, pose_to_pos = np.unique(np.round(uv_pos, 6), axis=0, return_inverse=True)
-    pose_to_pos = pose_to_pos.reshape(-1)
+    if position_id is None:
+        uniq, pose_to_pos = np.unique(np.round(uv_pos, 6), axis=0, return_inverse=True)
+        pose_to_pos = pose_to_pos.reshape(-1)
+    else:
+        _, pose_to_pos = np.unique(np.asarray(position_id).reshape(-1), return_inverse=True)
+        pose_to_pos = pose_to_pos.reshape(-1)
+        counts = np.bincount(pose_to_pos)
+        uniq = np.stack([np.bincount(pose_to_pos, uv_pos[:, k]) / counts for k in (0, 1)], axis=1)
+    uv_own = uv_pos  # FOV and range from each camera's own centre
     cand_rc = spec.unflatten(cand)
     uv_cand = np.stack([cand_rc[:, 1] + 0.5, cand_rc[:, 0] + 0.5], axis=1)
 
@@ -90,18 +118,24 @@ def compute_visibility(
     occ_t = torch.from_numpy(occ.reshape(-1)).to(dev)
     width = cols + 2
 
-    dtype = torch.float64 if dev.type == "cpu" else torch.float32
+    dtype = torch.float32
     cand_t = torch.from_numpy(uv_cand).to(dev, dtype)
-    heading_t = torch.from_numpy(heading).to(dev, dtype)
+    cand64 = torch.from_numpy(uv_cand).to(dev, torch.float64)
+    heading_t = torch.from_numpy(heading).to(dev, torch.float64)
     m = torch.arange(n_lines, device=dev, dtype=dtype)
 
     pos_all = torch.from_numpy(uniq).to(dev, dtype)
+    pos64 = torch.from_numpy(uniq).to(dev, torch.float64)
+    own64 = torch.from_numpy(uv_own).to(dev, torch.float64)
     # Which candidates each distinct position has in range: (P, K), to prune columns per chunk.
-    d2_all = ((cand_t[None, :, :] - pos_all[:, None, :]) ** 2).sum(-1)
-    in_range_all = ((d2_all <= r_max * r_max + 1e-9) & (d2_all >= r_min * r_min - 1e-9)).cpu().numpy()
+    # (Pruning is from the shared trace origin; `slack` covers cameras a little off it.)
+    slack = float(np.max(np.linalg.norm(uv_own - uniq[pose_to_pos], axis=1))) + 1e-6
+    hi, lo = (r_max + slack) ** 2, max(0.0, r_min - slack) ** 2
+    d2_all = ((cand64[None, :, :] - pos64[:, None, :]) ** 2).sum(-1)
+    in_range_all = ((d2_all <= hi) & (d2_all >= lo)).cpu().numpy()
     del d2_all
     poses_of_pos = [np.flatnonzero(pose_to_pos == j) for j in range(uniq.shape[0])]
-    per_pair = 4 * n_lines  # elements per (position, candidate) pair in `_line_of_sight`
+    per_pair = 2 * n_lines  # elements per (position, candidate) pair in `_line_of_sight`
 
     out_rows: list[np.ndarray] = []
     out_cols: list[np.ndarray] = []
@@ -121,7 +155,7 @@ def compute_visibility(
             los = _line_of_sight(pos_all[j0:j1], q, m, occ_t, width, rows, cols)  # (P, Kc)
             poses = np.concatenate(poses_of_pos[j0:j1])
             local = torch.from_numpy(pose_to_pos[poses] - j0).to(dev)
-            d = q[None, :, :] - pos_all[j0:j1][local][:, None, :]
+            d = cand64[cols_sel][None, :, :] - own64[torch.from_numpy(poses).to(dev)][:, None, :]
             dist2 = (d**2).sum(-1)
             ang = torch.atan2(d[..., 1], d[..., 0]) - heading_t[torch.from_numpy(poses).to(dev)][:, None]
             ang = torch.remainder(ang + math.pi, 2 * math.pi) - math.pi
@@ -146,28 +180,28 @@ def compute_visibility(
 
 def _line_of_sight(p, q, m, occ_flat, width: int, rows: int, cols: int):
     """Bool (P, K): the open segment from each p (P, 2) to each q (K, 2) (grid units) enters no
-    occluded cell except the one holding p. `occ_flat` is the bordered occlusion grid, flattened."""
+    occluded cell except the one holding p. `occ_flat` is the bordered occlusion grid, flattened.
+
+    A straight segment leaves the start cell and enters each further cell exactly once, through a
+    grid line; so the cells to check are those just beyond each crossing, in the direction of
+    travel: for the m-th vertical line crossed, column ``floor(u0) + 1 + m`` (or ``floor(u0) - m - 1``
+    going left) at row ``floor(v(t))``; likewise for horizontal lines.
+    """
     import torch
 
-    u0, v0 = p[:, 0][:, None, None], p[:, 1][:, None, None]
-    u1, v1 = q[:, 0][None, :, None], q[:, 1][None, :, None]
-    start_r, start_c = torch.floor(v0), torch.floor(u0)
     blocked = torch.zeros((p.shape[0], q.shape[0]), dtype=torch.bool, device=p.device)
-    for a0, a1, b0, b1, along_u in ((u0, u1, v0, v1, True), (v0, v1, u0, u1, False)):
+    for axis in (0, 1):
+        a0, a1 = p[:, axis][:, None, None], q[:, axis][None, :, None]
+        b0, b1 = p[:, 1 - axis][:, None, None], q[:, 1 - axis][None, :, None]
+        fa0 = torch.floor(a0)
+        n_cross = (torch.floor(a1) - fa0).abs()  # (P, K, 1): lines crossed along this axis
+        fwd = a1 > a0
+        line = torch.where(fwd, fa0 + 1 + m, fa0 - m)  # (P, K, M)
         da = a1 - a0
-        fwd = da > 0
-        line = torch.where(fwd, torch.floor(a0) + 1 + m, torch.ceil(a0) - 1 - m)  # (P, K, M)
-        valid = torch.where(fwd, line < a1, line > a1) & (da != 0)
         t = (line - a0) / torch.where(da == 0, torch.ones_like(da), da)
-        b = torch.floor(b0 + t * (b1 - b0))
-        for side in (line - 1, line):
-            if along_u:
-                r, c = b, side
-            else:
-                r, c = side, b
-            own = (r == start_r) & (c == start_c)
-            rr = (r + 1).clamp(0, rows + 1).long()
-            cc = (c + 1).clamp(0, cols + 1).long()
-            hit = occ_flat[rr * width + cc] & valid & ~own
-            blocked |= hit.any(-1)
+        b = torch.floor(b0 + t * (b1 - b0)).clamp_(-1, (rows if axis == 0 else cols)).long() + 1
+        nxt = (torch.where(fwd, line, line - 1).clamp_(-1, (cols if axis == 0 else rows)).long() + 1)
+        flat = b * width + nxt if axis == 0 else nxt * width + b
+        hit = occ_flat[flat] & (m < n_cross)
+        blocked |= hit.any(-1)
     return ~blocked

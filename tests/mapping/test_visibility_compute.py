@@ -133,3 +133,13 @@ def test_no_candidates_gives_empty_rows() -> None:
     grid = LabelledGrid(GridSpec((0.0, 0.0), 0.1, (3, 3)), np.zeros((3, 3), np.uint8))
     vis = compute_visibility(grid, np.zeros((5, 2)), np.zeros(5), 1.0, (0.0, 1.0), device="cpu")
     assert vis.n_poses == 5 and vis.n_candidates == 0 and vis.indices.size == 0
+
+
+def test_position_ids_share_one_trace_with_the_same_answer_for_coincident_centres() -> None:
+    grid, pos, heading = _random_case(11, shape=(16, 16), n_pos=5)
+    pid = np.repeat(np.arange(5), 12)
+    hfov, rng = math.radians(84), (0.1, 1.4)
+    a = compute_visibility(grid, pos, heading, hfov, rng, device="cpu")
+    b = compute_visibility(grid, pos, heading, hfov, rng, device="cpu", position_id=pid)
+    np.testing.assert_array_equal(a.indptr, b.indptr)
+    np.testing.assert_array_equal(a.indices, b.indices)

@@ -1,0 +1,265 @@
+"""The map bundle: the directory `pomp-build-map` writes and planning/docking read, and its one reader.
+
+Layout (file names are `FILES`' values)::
+
+    <bundle>/
+      manifest.json       schema version, scene, source, conventions/units, label meanings,
+                          per stage: resolved config + hash, input hashes, outputs (sha256, bytes),
+                          seconds, status; ``complete`` is true only once every stage finished
+      config.json         the whole resolved build config (canonical JSON)
+      posegraph.npz       `PoseGraph` (mapping.posegraph)
+      cameras.npz         ``T_world_cam`` float64 (N, 4, 4) camera→world per pose (pose order),
+                          ``intrinsics`` float64 (6,) = width, height, fx, fy, cx, cy (pixels)
+      reconstruction.ply  TSDF mesh, world frame, metres (source ``rgbd`` only)
+      grid.npz            `LabelledGrid`: ``labels`` uint8 (rows, cols), ``origin_xy_m``, ``cell_size_m``
+      visibility.npz      `VisibilityCache` (CSR rows = poses, columns = candidate cells)
+      build.rrd           Rerun recording for people (absent with ``--no-rrd``); nothing reads it
+
+Writes are atomic: every artefact goes to a temporary name in the bundle directory and is renamed
+into place; the manifest is rewritten after each stage, and a stage's record is removed before
+the stage starts rewriting its outputs, so an interrupted build is never mistaken for a complete
+one. `load_bundle` accepts only a complete manifest of this `SCHEMA_VERSION` whose recorded
+outputs exist with the recorded size and sha256.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from mapping.avd import CameraIntrinsics
+from mapping.errors import BundleError
+from mapping.grid import LabelledGrid
+from mapping.posegraph import PoseGraph
+from mapping.visibility import VisibilityCache
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+FILES = {
+    "config": "config.json",
+    "posegraph": "posegraph.npz",
+    "cameras": "cameras.npz",
+    "reconstruction": "reconstruction.ply",
+    "grid": "grid.npz",
+    "visibility": "visibility.npz",
+    "rrd": "build.rrd",
+}
+#: Stages every complete bundle has; ``reconstruct`` only for source ``rgbd``.
+REQUIRED_STAGES = ("ingest", "slice", "visibility")
+TMP_PREFIX = ".tmp-"
+#: Outputs checked by size only (large, and no stage reads them).
+SIZE_ONLY = {FILES["rrd"]}
+
+
+@dataclass(frozen=True)
+class MapBundle:
+    """A complete map bundle, read.
+
+    Attributes:
+        path: the bundle directory.
+        manifest: manifest.json as parsed JSON.
+        source: ``rgbd`` (reconstructed from depth) or ``posegraph`` (viewpoints only).
+        scene_name: AVD scene name.
+        scene_dir: the scene folder the bundle was built from (as recorded; may have moved).
+        grid: labelled grid.
+        pose_graph: pose graph (pose order = rows of `visibility` and `camera_poses`).
+        visibility: visibility cache.
+        intrinsics: colour-camera intrinsics (depth is registered to colour).
+        camera_poses: float64 (N, 4, 4) ``T_world_cam`` per pose, metres.
+        floor_z_m: world z of the floor, metres.
+        hfov_rad: horizontal field of view the visibility cache used, radians.
+        visibility_range_m: (min, max) range the visibility cache used, metres.
+        reconstruction_path: the mesh (PLY, world frame), or None for a pose-graph bundle.
+        rrd_path: build.rrd, or None when it was not written.
+        quality: metrics against synthetic ground truth, or None.
+        config: the resolved build config as plain data (config.json).
+    """
+
+    path: Path
+    manifest: dict[str, Any]
+    source: str
+    scene_name: str
+    scene_dir: Path
+    grid: LabelledGrid
+    pose_graph: PoseGraph
+    visibility: VisibilityCache
+    intrinsics: CameraIntrinsics
+    camera_poses: np.ndarray
+    floor_z_m: float
+    hfov_rad: float
+    visibility_range_m: tuple[float, float]
+    reconstruction_path: Path | None
+    rrd_path: Path | None
+    quality: dict[str, Any] | None
+    config: dict[str, Any]
+
+
+# ---------------------------------------------------------------------------------------------
+# Atomic writes and hashes.
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside `path`; on success rename it onto `path`, on error delete it.
+
+    The temporary name keeps `path`'s suffix (some writers choose the format by it).
+    """
+    path = Path(path)
+    tmp = path.with_name(f"{TMP_PREFIX}{os.getpid()}-{path.name}")
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """Pretty, key-sorted JSON, written atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_record(path: str | Path) -> dict[str, Any]:
+    """``{"sha256", "bytes"}`` of a file (sha256 left empty for size-only outputs)."""
+    path = Path(path)
+    return {"sha256": "" if path.name in SIZE_ONLY else sha256_file(path), "bytes": path.stat().st_size}
+
+
+def output_matches(bundle_dir: Path, name: str, record: dict[str, Any]) -> bool:
+    """Whether `name` in the bundle still has the recorded size (and hash)."""
+    p = bundle_dir / name
+    try:
+        if p.stat().st_size != record.get("bytes"):
+            return False
+    except OSError:
+        return False
+    return name in SIZE_ONLY or sha256_file(p) == record.get("sha256")
+
+
+def save_cameras_npz(path: str | Path, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics, image_names: tuple[str, ...]) -> None:
+    """cameras.npz (not atomic: callers use `atomic_path`)."""
+    i = intrinsics
+    with open(path, "wb") as f:
+        np.savez_compressed(
+            f,
+            T_world_cam=np.asarray(T_world_cam, dtype=np.float64),
+            intrinsics=np.array([i.width, i.height, i.fx, i.fy, i.cx, i.cy], dtype=np.float64),
+            image_names=np.asarray(image_names, dtype=np.str_),
+        )
+
+
+def load_cameras_npz(path: str | Path) -> tuple[np.ndarray, CameraIntrinsics, tuple[str, ...]]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            T = np.asarray(z["T_world_cam"], dtype=np.float64)
+            k = np.asarray(z["intrinsics"], dtype=np.float64)
+            names = tuple(str(n) for n in z["image_names"])
+    except (KeyError, ValueError, OSError) as exc:
+        raise ValueError(f"{path}: not a cameras file ({exc})") from None
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or k.shape != (6,) or len(names) != T.shape[0]:
+        raise ValueError(f"{path}: cameras arrays have wrong shapes")
+    return T, CameraIntrinsics(int(k[0]), int(k[1]), float(k[2]), float(k[3]), float(k[4]), float(k[5])), names
+
+
+def read_manifest(bundle_dir: str | Path) -> dict[str, Any] | None:
+    """The manifest of a directory, None if it has none; BundleError if it is not valid JSON."""
+    p = Path(bundle_dir) / MANIFEST
+    if not p.is_file():
+        return None
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BundleError(f"{p}: manifest is not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise BundleError(f"{p}: manifest is not a JSON object")
+    return data
+
+
+def check_schema(manifest: dict[str, Any], where: Path) -> None:
+    version = manifest.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise BundleError(
+            f"{where}: bundle schema version {version!r}, this toolkit reads version {SCHEMA_VERSION}; "
+            "rebuild it with pomp-build-map --force"
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# The reader.
+
+
+def load_bundle(path: str | Path) -> MapBundle:
+    """Read a complete map bundle; BundleError (one line) if it is missing, partial or another version."""
+    root = Path(path)
+    if not root.is_dir():
+        raise BundleError(f"{root}: bundle directory not found")
+    manifest = read_manifest(root)
+    if manifest is None:
+        raise BundleError(f"{root}: not a map bundle (no {MANIFEST})")
+    check_schema(manifest, root)
+    if not manifest.get("complete"):
+        raise BundleError(f"{root}: bundle is incomplete (an interrupted build?); rerun pomp-build-map to finish it")
+    source = manifest.get("source")
+    stages = manifest.get("stages", {})
+    required = REQUIRED_STAGES + (("reconstruct",) if source == "rgbd" else ())
+    for name in required:
+        st = stages.get(name)
+        if not isinstance(st, dict) or st.get("status") != "complete":
+            raise BundleError(f"{root}: stage {name!r} is not complete; rerun pomp-build-map to finish it")
+    for name, st in stages.items():
+        for out, rec in (st.get("outputs") or {}).items():
+            if not output_matches(root, out, rec):
+                raise BundleError(f"{root}: {out} is missing or differs from the manifest (stage {name!r}); rerun pomp-build-map")
+    try:
+        grid = LabelledGrid.load_npz(str(root / FILES["grid"]))
+        graph = PoseGraph.load_npz(str(root / FILES["posegraph"]))
+        vis = VisibilityCache.load_npz(str(root / FILES["visibility"]))
+        T, intrinsics, names = load_cameras_npz(root / FILES["cameras"])
+        config = json.loads((root / FILES["config"]).read_text())
+    except (ValueError, OSError) as exc:
+        raise BundleError(f"{root}: {exc}".splitlines()[0]) from None
+    if vis.n_poses != graph.n_poses or T.shape[0] != graph.n_poses or names != graph.image_names:
+        raise BundleError(f"{root}: pose graph, cameras and visibility disagree on the poses")
+    if not np.array_equal(vis.candidate_cells, grid.candidate_cells):
+        raise BundleError(f"{root}: visibility columns are not the grid's candidate cells")
+    vinfo = stages["visibility"].get("info", {})
+    recon = root / FILES["reconstruction"] if source == "rgbd" else None
+    rrd = root / FILES["rrd"] if "rrd" in stages and (root / FILES["rrd"]).is_file() else None
+    return MapBundle(
+        path=root,
+        manifest=manifest,
+        source=str(source),
+        scene_name=str(manifest.get("scene", {}).get("name", "")),
+        scene_dir=Path(manifest.get("scene", {}).get("dir", "")),
+        grid=grid,
+        pose_graph=graph,
+        visibility=vis,
+        intrinsics=intrinsics,
+        camera_poses=T,
+        floor_z_m=float(manifest.get("floor_z_m", 0.0)),
+        hfov_rad=float(vinfo.get("hfov_rad", 0.0)),
+        visibility_range_m=tuple(float(v) for v in vinfo.get("range_m", (0.0, 0.0))),  # type: ignore[arg-type]
+        reconstruction_path=recon,
+        rrd_path=rrd,
+        quality=manifest.get("quality"),
+        config=config,
+    )

@@ -1,0 +1,261 @@
+"""TSDF reconstruction of an AVD scene's RGB-D frames and its floor plane (Open3D tensor API).
+
+Frames and units: world frame of `mapping.avd` (z up, metres). Each frame is integrated with
+``extrinsic = inv(T_world_cam)`` (world → camera) into an Open3D ``VoxelBlockGrid`` holding
+``tsdf``, ``weight`` and optionally ``color``; depth is z-depth in metres (``depth_scale = 1``),
+readings outside ``[depth_min_m, depth_max_m]`` dropped. The floor is the dominant horizontal plane
+among upward-facing surface points well below the camera plane (RANSAC, `segment_plane`).
+
+A frame whose depth is missing, unreadable or empty is skipped and counted, never fatal; a build in
+which no frame integrates is a `DataError`. Open3D threads are set with
+``o3d.utility.set_max_threads`` (0.20 uses TBB; ``OMP_NUM_THREADS`` does nothing).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from mapping.avd import AvdScene
+from mapping.build_config import ReconstructConfig
+from mapping.errors import DataError
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """A reconstructed scene.
+
+    Attributes:
+        vertices_m: float32 (V, 3) mesh vertices, world frame, metres.
+        triangles: int32 (T, 3) vertex indices, wound so face normals point to free space.
+        vertex_colours: uint8 (V, 3) RGB, or None when colour was not integrated.
+        floor_z_m: world z of the fitted floor plane, metres.
+        floor_source: ``ransac`` or ``cameras`` (no floor found: camera plane minus nominal height).
+        frames_integrated: names of the frames integrated.
+        skipped: frame name → reason, for frames not integrated.
+    """
+
+    vertices_m: np.ndarray
+    triangles: np.ndarray
+    vertex_colours: np.ndarray | None
+    floor_z_m: float
+    floor_source: str
+    frames_integrated: tuple[str, ...]
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def skip_counts(self) -> dict[str, int]:
+        return dict(Counter(self.skipped.values()))
+
+
+def frame_fingerprint(scene: AvdScene, names: Iterable[str]) -> list[list]:
+    """Cheap content fingerprint of the frame files: (name, depth size, depth mtime_ns, rgb size, rgb mtime_ns).
+
+    Hashing every 1080p frame would cost seconds per build; size and mtime change whenever a file
+    is rewritten, which is what the stage cache needs to notice.
+    """
+    out = []
+    for n in names:
+        row: list = [n]
+        for p in (scene.depth_path(n), scene.rgb_path(n)):
+            try:
+                st = os.stat(p)
+                row += [st.st_size, st.st_mtime_ns]
+            except OSError:
+                row += [-1, -1]
+        out.append(row)
+    return out
+
+
+def frames_to_integrate(scene: AvdScene, cfg: ReconstructConfig) -> tuple[list[int], dict[str, str]]:
+    """Indices of the frames to integrate and the frames excluded up front (name → reason)."""
+    chosen, skipped = [], {}
+    for i, im in enumerate(scene.images):
+        if i % cfg.frame_stride:
+            continue
+        if not im.pose_from_colmap and not cfg.integrate_fallback_poses:
+            skipped[im.name] = "no COLMAP pose (empty R/t)"
+            continue
+        chosen.append(i)
+    return chosen, skipped
+
+
+def _block_count(scene: AvdScene, idx: list[int], cfg: ReconstructConfig) -> int:
+    if cfg.block_count > 0:
+        return cfg.block_count
+    block_m = cfg.voxel_size_m * cfg.block_resolution
+    xy = np.array([scene.images[i].T_world_cam[:2, 3] for i in idx])
+    lo, hi = xy.min(0) - cfg.depth_max_m, xy.max(0) + cfg.depth_max_m
+    # Surfaces fill a thin shell of the scene volume; half of the bounding blocks is ample and the
+    # grid grows by itself if a scene needs more.
+    z_blocks = math.ceil((3.0 + 2 * cfg.sdf_trunc_m) / block_m) + 1
+    area_blocks = np.prod(np.ceil((hi - lo) / block_m) + 1)
+    return int(np.clip(0.5 * area_blocks * z_blocks, 2000, 40000))
+
+
+def integrate(
+    scene: AvdScene,
+    cfg: ReconstructConfig,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+):
+    """Integrate the scene's frames into a ``VoxelBlockGrid``.
+
+    Returns ``(vbg, integrated_names, skipped)`` with `skipped` mapping frame name → reason.
+    """
+    import open3d as o3d
+    import open3d.core as o3c
+
+    if cfg.threads > 0:
+        o3d.utility.set_max_threads(cfg.threads)
+    idx, skipped = frames_to_integrate(scene, cfg)
+    if not idx:
+        raise DataError(f"{scene.root}: no frame has a usable pose to integrate")
+    colour = cfg.integrate_colour and scene.has_rgb
+    names = ["tsdf", "weight"] + (["color"] if colour else [])
+    dtypes = [o3c.float32, o3c.float32] + ([o3c.float32] if colour else [])
+    channels = [[1], [1]] + ([[3]] if colour else [])
+    vbg = o3d.t.geometry.VoxelBlockGrid(
+        names, dtypes, channels, cfg.voxel_size_m, cfg.block_resolution, _block_count(scene, idx, cfg), o3c.Device("CPU:0")
+    )
+    K = scene.intrinsics.K
+    intrinsic = o3c.Tensor(K, o3c.float64)
+    trunc_mult = cfg.sdf_trunc_m / cfg.voxel_size_m
+    integrated = []
+    for i in progress(idx):
+        im = scene.images[i]
+        try:
+            depth = scene.load_depth_m(im.name)
+        except DataError:
+            skipped[im.name] = "depth missing or unreadable"
+            continue
+        if depth.shape != (scene.intrinsics.height, scene.intrinsics.width):
+            skipped[im.name] = "depth size differs from the intrinsics"
+            continue
+        depth[(depth < cfg.depth_min_m) | ~np.isfinite(depth)] = 0.0
+        if not np.any(depth > 0):
+            skipped[im.name] = "depth empty"
+            continue
+        rgb = None
+        if colour:
+            try:
+                rgb = scene.load_rgb(im.name)
+            except DataError:
+                skipped[im.name] = "colour missing or unreadable"
+                continue
+            if rgb.shape[:2] != depth.shape:
+                skipped[im.name] = "colour size differs from depth"
+                continue
+        extrinsic = o3c.Tensor(np.linalg.inv(im.T_world_cam), o3c.float64)
+        depth_img = o3d.t.geometry.Image(o3c.Tensor(depth))
+        coords = vbg.compute_unique_block_coordinates(depth_img, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+        if rgb is not None:
+            colour_img = o3d.t.geometry.Image(o3c.Tensor(rgb.astype(np.float32) * (1.0 / 255.0)))
+            vbg.integrate(coords, depth_img, colour_img, intrinsic, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+        else:
+            vbg.integrate(coords, depth_img, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+        integrated.append(im.name)
+    if not integrated:
+        counts = Counter(skipped.values())
+        raise DataError(f"{scene.root}: no frame could be integrated ({dict(counts)})")
+    return vbg, tuple(integrated), skipped
+
+
+def extract_mesh(vbg, cfg: ReconstructConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(vertices float32 (V, 3), triangles int32 (T, 3), colours uint8 (V, 3) or None) of the TSDF."""
+    mesh = vbg.extract_triangle_mesh(weight_threshold=cfg.weight_threshold)
+    verts = mesh.vertex.positions.numpy().astype(np.float32)
+    tris = mesh.triangle.indices.numpy().astype(np.int32)
+    colours = None
+    if "colors" in mesh.vertex:
+        colours = np.clip(mesh.vertex.colors.numpy() * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return verts, tris, colours
+
+
+def orient_to_free_space(vertices_m: np.ndarray, triangles: np.ndarray, camera_plane_z_m: float) -> np.ndarray:
+    """Triangles with their winding flipped if needed so that face normals point to free space.
+
+    Marching cubes winds all faces alike, so one global sign suffices: horizontal faces below the
+    cameras are tops (floor, tables) whose free side is up.
+    """
+    if len(triangles) == 0:
+        return triangles
+    t = vertices_m[triangles].astype(np.float64)
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    area2 = np.linalg.norm(n, axis=1)
+    horiz = np.abs(n[:, 2]) > 0.9 * np.maximum(area2, 1e-18)
+    below = t[:, :, 2].mean(1) < camera_plane_z_m - 0.1
+    score = float(np.sum(n[horiz & below, 2]))
+    return triangles[:, [0, 2, 1]].copy() if score < 0 else triangles
+
+
+def estimate_floor_z(
+    vertices_m: np.ndarray, triangles: np.ndarray, camera_plane_z_m: float, fallback_z_m: float, cfg: ReconstructConfig
+) -> tuple[float, str]:
+    """World z of the floor: RANSAC plane through upward-facing vertices at least
+    ``floor_search_below_camera_m`` below the camera plane; `fallback_z_m` if too few."""
+    import open3d as o3d
+
+    if len(triangles) == 0:
+        return float(fallback_z_m), "cameras"
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices_m.astype(np.float64)), o3d.utility.Vector3iVector(triangles))
+    mesh.compute_vertex_normals()
+    normals = np.asarray(mesh.vertex_normals)
+    z = vertices_m[:, 2]
+    sel = (np.abs(normals[:, 2]) > 0.9) & (z < camera_plane_z_m - cfg.floor_search_below_camera_m)
+    pts = vertices_m[sel].astype(np.float64)
+    if len(pts) < 200:
+        return float(fallback_z_m), "cameras"
+    o3d.utility.random.seed(0)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    plane, inliers = pcd.segment_plane(cfg.floor_ransac_distance_m, 3, 500)
+    a, b, c, d = plane
+    if abs(c) < 0.95 or len(inliers) < 100:
+        return float(np.median(pts[:, 2])), "median"
+    return float(np.median(pts[np.asarray(inliers), 2])), "ransac"
+
+
+def reconstruct(
+    scene: AvdScene,
+    cfg: ReconstructConfig,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+) -> Reconstruction:
+    """Integrate all frames, extract the mesh, fit the floor."""
+    vbg, integrated, skipped = integrate(scene, cfg, progress)
+    verts, tris, colours = extract_mesh(vbg, cfg)
+    del vbg
+    tris = orient_to_free_space(verts, tris, scene.camera_plane_z_m)
+    floor_z, source = estimate_floor_z(verts, tris, scene.camera_plane_z_m, scene.floor_z_m, cfg)
+    return Reconstruction(verts, tris, colours, floor_z, source, integrated, skipped)
+
+
+def save_mesh_ply(path: str | Path, rec: Reconstruction) -> None:
+    """Write the mesh as binary PLY to `path` (not atomic: callers write a temp name and rename)."""
+    import open3d as o3d
+
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d.core.Tensor(rec.vertices_m)
+    mesh.triangle.indices = o3d.core.Tensor(rec.triangles)
+    if rec.vertex_colours is not None:
+        mesh.vertex.colors = o3d.core.Tensor(rec.vertex_colours.astype(np.float32) / 255.0)
+    if not o3d.t.io.write_triangle_mesh(str(path), mesh, write_ascii=False, compressed=False, print_progress=False):
+        raise OSError(f"{path}: Open3D could not write the mesh")
+
+
+def load_mesh_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(vertices float32 (V, 3), triangles int32 (T, 3), colours uint8 (V, 3) or None) of a PLY."""
+    import open3d as o3d
+
+    mesh = o3d.t.io.read_triangle_mesh(str(path))
+    verts = mesh.vertex.positions.numpy().astype(np.float32) if "positions" in mesh.vertex else np.zeros((0, 3), np.float32)
+    tris = mesh.triangle.indices.numpy().astype(np.int32) if "indices" in mesh.triangle else np.zeros((0, 3), np.int32)
+    colours = None
+    if "colors" in mesh.vertex:
+        c = mesh.vertex.colors.numpy()
+        colours = (np.clip(c * 255.0 + 0.5, 0, 255) if c.dtype.kind == "f" else c).astype(np.uint8)
+    return verts, tris, colours
