@@ -7,12 +7,16 @@ Rule (the paper's "closest admissible pose that sees the target position, facing
    candidate cell within `DestinationConfig.snap_radius_m` stands for it.
 2. Among the admissible poses that see that cell (visibility cache), keep those *facing* it: the
    bearing from the camera to the target differs from the heading by at most
-   `max_heading_error_rad`. The closest of those (ties: smaller heading error, then lower index)
-   is the destination.
-3. Fallbacks, in order, when step 2 finds nothing: the admissible seeing pose with the smallest
-   heading error (ties: closer); else the closest admissible pose facing the target point; else
-   the admissible pose with the smallest heading error among the closest position (so a
-   destination always exists when any pose is admissible).
+   `max_heading_error_rad`; and, when the target point has a height (a 3-D point), whose camera
+   has it inside the vertical field of view: ``|atan2(z_target - z_camera, distance)| <=
+   vertical_fov_rad / 2 - vertical_margin_rad`` (cameras are level, as on AVD's robot). The
+   visibility cache is 2-D, so without this test the closest pose is often so near that an object
+   on the floor or a low shelf lies below the image. The closest of those (ties: smaller heading
+   error, then lower index) is the destination.
+3. Fallbacks, in order, when step 2 finds nothing: the same without the vertical test; the
+   admissible seeing pose with the smallest heading error (ties: closer); else the closest
+   admissible pose facing the target point; else the admissible pose with the smallest heading
+   error among the closest position (so a destination always exists when any pose is admissible).
 
 Units: metres and radians; headings CCW from world +x (see `mapping.posegraph`).
 """
@@ -41,6 +45,14 @@ class DestinationConfig:
     for it, metres."""
     min_distance_m: float = 0.0
     """Poses nearer the target than this (camera centre to target, metres) are not admissible."""
+    vertical_fov_rad: float = 2.0 * math.atan2(540.0, 1069.12)
+    """Full vertical field of view of the camera, radians (default: AVD's Kinect-1, 53.6 degrees;
+    pass ``CameraIntrinsics`` 's value for other cameras); 0 disables the vertical test."""
+    vertical_margin_rad: float = 0.0
+    """The target point must lie this far inside the vertical field of view, radians. With 0, the
+    localised point (the object's nearest surface point) just in view: the closest such pose
+    gives the largest box (on the tiny synthetic scene it lands in AVDB's destination set from
+    every detecting frame; 2 degrees already loses some)."""
 
 
 @dataclass(frozen=True)
@@ -50,8 +62,8 @@ class DestinationChoice:
     Attributes:
         pose: destination pose index.
         target_column: visibility column standing for the target, -1 if none.
-        rule: which step of the module's rule chose it: ``sees-and-faces``, ``sees``,
-            ``faces`` or ``nearest``.
+        rule: which step of the module's rule chose it: ``in-view`` (sees, faces and has it in
+            the vertical field of view), ``sees-and-faces``, ``sees``, ``faces`` or ``nearest``.
         distance_m: camera-to-target distance in x-y, metres.
         heading_error_rad: |bearing - heading|, radians.
     """
@@ -98,13 +110,15 @@ def choose_destination_detailed(
     """`choose_destination` with the reason; see the module docstring for the rule.
 
     Args:
-        target_xy: world (2,) or (3,) target point, metres (z ignored).
+        target_xy: world (2,) x-y or (3,) x-y-z target point, metres; with z, the vertical
+            field-of-view test applies.
         admissible: optional bool (N,) mask of poses allowed as destination (e.g. those reachable
             from the current pose); all poses when None.
     Raises:
         ValueError: no pose is admissible.
     """
-    xy = np.asarray(target_xy, dtype=np.float64)[:2]
+    point = np.asarray(target_xy, dtype=np.float64).reshape(-1)
+    xy = point[:2]
     n = pose_graph.n_poses
     ok = np.ones(n, dtype=bool) if admissible is None else np.asarray(admissible, dtype=bool).copy()
     if ok.shape != (n,):
@@ -117,6 +131,11 @@ def choose_destination_detailed(
     if not ok.any():
         raise ValueError("no admissible pose for the docking destination")
     facing = err <= config.max_heading_error_rad
+    if point.shape[0] >= 3 and config.vertical_fov_rad > 0:
+        elevation = np.arctan2(point[2] - pose_graph.camera_z_m, dist)
+        in_view_v = np.abs(elevation) <= config.vertical_fov_rad / 2.0 - config.vertical_margin_rad
+    else:
+        in_view_v = np.ones(n, dtype=bool)
     col = target_column(xy, visibility, grid_spec, config.snap_radius_m)
     seeing = np.zeros(n, dtype=bool)
     seeing[poses_seeing_column(visibility, col)] = True
@@ -133,6 +152,7 @@ def choose_destination_detailed(
     # Distances compared at millimetre resolution so float noise never beats the heading tie-break.
     dist_mm = np.rint(dist * 1000.0)
     for rule, mask, keys in (
+        ("in-view", ok & seeing & facing & in_view_v, (dist_mm, err, idx)),
         ("sees-and-faces", ok & seeing & facing, (dist_mm, err, idx)),
         ("sees", ok & seeing, (err, dist_mm, idx)),
         ("faces", ok & facing, (dist_mm, err, idx)),

@@ -30,7 +30,7 @@ def test_closest_facing_pose_among_those_seeing_the_target():
     vis = _visibility({TARGET_CELL: [0, 4, 8, 13], OTHER_CELL: [1, 5]})
     target = np.array([3.25, 0.25, 0.6])
     choice = choose_destination_detailed(target, G, vis, SPEC)
-    assert (choice.pose, choice.rule) == (8, "sees-and-faces")
+    assert (choice.pose, choice.rule) == (8, "in-view")
     assert math.isclose(choice.distance_m, 2.0)
     assert choice.heading_error_rad == 0.0
 
@@ -64,3 +64,19 @@ def test_poses_seeing_column_is_the_transpose():
     indptr, poses = vis.poses_seeing()
     for col in range(vis.n_candidates):
         assert poses_seeing_column(vis, col).tolist() == poses[indptr[col] : indptr[col + 1]].tolist()
+
+
+def test_low_target_needs_a_pose_that_has_it_in_the_vertical_view():
+    # Camera height 1 m, a target on the floor at x = 3.25. With a 50-degree vertical view (25 down),
+    # pose 8 (2 m away, 26.6 deg down) cannot have it in the image; pose 4 (2.5 m, 21.8 deg) can.
+    vis = _visibility({TARGET_CELL: [0, 4, 8], OTHER_CELL: [1]})
+    floor = np.array([3.25, 0.25, 0.0])
+    narrow = DestinationConfig(vertical_fov_rad=math.radians(50))
+    choice = choose_destination_detailed(floor, G, vis, SPEC, narrow)
+    assert (choice.rule, choice.pose) == ("in-view", 4)
+    # No height, or the test disabled: the closest seeing, facing pose.
+    assert choose_destination(floor[:2], G, vis, SPEC, narrow) == 8
+    assert choose_destination(floor, G, vis, SPEC, DestinationConfig(vertical_fov_rad=0.0)) == 8
+    # Nothing in view at all: fall back to the 2-D rule.
+    blind = DestinationConfig(vertical_fov_rad=math.radians(10))
+    assert choose_destination_detailed(floor, G, vis, SPEC, blind).rule == "sees-and-faces"

@@ -80,4 +80,16 @@ def test_destination_is_restricted_to_reachable_poses():
     g = type(G)(G.image_names, G.position_xy_m, G.camera_z_m, G.heading_rad, nxt, G.position_id)
     d = Docker(g, VIS, SPEC, replan=True)
     plan = d.on_detection(A, 1)
-    assert plan.destination == 0 and plan.choice.rule == "sees-and-faces"
+    assert plan.destination == 0 and plan.choice.rule == "in-view"
+
+
+def test_accessors_for_logging():
+    d = Docker(G, VIS, SPEC, replan=True)
+    assert d.destination is None and d.destination_image is None and d.target_xy_m is None
+    assert d.path_xy_m(0).shape == (0, 2)
+    d.on_detection(A, 0)
+    assert d.destination == 8 and d.destination_image == G.image_names[8]
+    np.testing.assert_allclose(d.target_xy_m, A[:2])
+    np.testing.assert_allclose(d.destination_xy_m, G.position_xy_m[8])
+    np.testing.assert_allclose(d.path_xy_m(4), G.position_xy_m[[4, 8]])
+    assert d.path_xy_m(17).shape == (2, 2)  # off the plan: straight to the destination

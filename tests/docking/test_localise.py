@@ -96,27 +96,20 @@ def test_bearing_leaving_the_grid_gives_none():
     assert localise_from_bearing((30, 22, 33, 25), K, T, grid, max_range_m=100.0) is None
 
 
-def test_tiny_synthetic_scene_localisation_accuracy(request):
+def test_tiny_synthetic_scene_localisation_accuracy(tiny_scene):
     """End to end on the synthetic scene: localised point vs the ground-truth object centre."""
-    try:
-        scene_dir = request.getfixturevalue("tiny_scene")
-    except pytest.FixtureLookupError:
-        pytest.skip("tiny_scene fixture (synthetic scenes) not available in this checkout")
+    scene_dir = tiny_scene
     from mapping.avd import load_scene
 
     scene = load_scene(scene_dir)
     objects = json.loads((scene.root / "ground_truth" / "objects.json").read_text())
-    objects = objects if isinstance(objects, list) else list(objects.get("objects", objects.values()))
-    checked = 0
+    errors = []
     for obj in objects:
-        iid, centre = int(obj["id"]), np.asarray(obj["centre"] if "centre" in obj else obj["centre_xyz_m"], dtype=float)
-        # The frame where the object's box is largest (closest, least occluded).
-        frames = [(b.area_px, im.name, b) for im in scene.images for b in im.boxes if b.instance_id == iid]
-        if not frames:
-            continue
-        _, name, box = max(frames, key=lambda t: (t[0], t[1]))
-        p = localise_from_depth(scene.load_depth_m(name), box, scene.intrinsics, scene.image(name).T_world_cam)
-        assert p is not None
-        assert np.linalg.norm(p[:2] - centre[:2]) < 0.3, (obj, p)
-        checked += 1
-    assert checked >= 1
+        iid, centre = int(obj["id"]), np.asarray(obj["centre_m"], dtype=float)
+        for im in scene.images:
+            for box in (b for b in im.boxes if b.instance_id == iid):
+                p = localise_from_depth(scene.load_depth_m(im.name), box, scene.intrinsics, im.T_world_cam)
+                assert p is not None, (obj["name"], im.name)
+                # The closest surface point lies within the object's half-extent of its centre.
+                errors.append(float(np.linalg.norm(p[:2] - centre[:2])))
+    assert errors and max(errors) < 0.3, errors

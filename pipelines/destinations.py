@@ -1,0 +1,178 @@
+"""The target's destination images (where an episode succeeds) and the shortest path length to them.
+
+Success in the AVD benchmark means the final pose is one of the target's destination images.
+
+- When the scene has ``AVDB/destinations.json`` (``{instance_name: [image names]}``; synthetic scenes
+  ship one, the full AVD download's benchmark files are not public), it is read: a target standing
+  for several instance ids (an EAT equivalence group) gets the union of its instances' lists.
+- Otherwise (the real scenes in ../shared/avd) the set is derived by a rule that follows AVD's
+  idea, "the target's box is large and near the image centre", configured by
+  `DestinationRuleConfig`: the images that have a box of the target with area at least
+  ``min_box_area_fraction`` of the image and centre offset at most ``max_centre_offset``
+  (``max(|u - W/2| / (W/2), |v - H/2| / (H/2))`` of the box centre, 0 = centred, 1 = at the edge),
+  ranked by their largest target box (ties: image name), the first ``n_images`` of them.
+  If no image passes the filters, the single image with the largest target box is the set, so
+  every target that appears in the scene has at least one destination. The default
+  (``n_images=5``, no filters) is what AVD's own environment used before the benchmark files
+  shipped: the 5 images with the largest box of the target.
+
+Shortest path length: fewest moves of the benchmark move set (`POMP_ACTIONS`; a blocked move is no
+edge) from the start to the nearest destination, by breadth-first search on the pose graph
+(`docking.path`). It is in moves, like `pipelines.metrics`'s path length.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from docking.path import UNREACHABLE, MoveGraph
+from mapping.avd import AvdScene
+from mapping.errors import DataError
+from mapping.posegraph import POMP_ACTIONS, PoseGraph
+
+BENCHMARK_DIR = "AVDB"
+
+
+@dataclass(frozen=True)
+class DestinationRuleConfig:
+    """How destination images are found (``AVDB/destinations.json``, else the derived rule)."""
+
+    use_benchmark_files: bool = True
+    """Read ``AVDB/destinations.json`` when the scene has it (else always derive)."""
+    n_images: int = 5
+    """Derived rule: at most this many images, those with the largest target box."""
+    min_box_area_fraction: float = 0.0
+    """Derived rule: a target box must cover at least this fraction of the image area."""
+    max_centre_offset: float = 1.0
+    """Derived rule: largest offset of the box centre from the image centre, as a fraction of the
+    half-width / half-height (0 = centred, 1 = anywhere in the image)."""
+
+    def __post_init__(self) -> None:
+        if self.n_images < 1:
+            raise ValueError(f"n_images must be >= 1, got {self.n_images}")
+        if not 0.0 <= self.min_box_area_fraction <= 1.0:
+            raise ValueError(f"min_box_area_fraction must lie in [0, 1], got {self.min_box_area_fraction}")
+        if self.max_centre_offset < 0.0:
+            raise ValueError(f"max_centre_offset must be >= 0, got {self.max_centre_offset}")
+
+
+@dataclass(frozen=True)
+class DestinationSet:
+    """Destination images of a target and where they came from.
+
+    Attributes:
+        images: image names, in the file's order or best-ranked first.
+        source: ``AVDB/destinations.json`` or ``rule:n=..,min_area=..,max_offset=..``.
+    """
+
+    images: tuple[str, ...]
+    source: str
+
+
+def read_benchmark_file(scene: AvdScene, name: str) -> Any | None:
+    """Parsed ``AVDB/<name>.json`` of a scene, None if absent; `DataError` if not valid JSON."""
+    path = Path(scene.root) / BENCHMARK_DIR / f"{name}.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: not a readable JSON file ({exc})".splitlines()[0]) from None
+
+
+def _names_of(scene: AvdScene, target_ids: Iterable[int]) -> list[str]:
+    return [scene.instance_names[i] for i in sorted(target_ids) if i in scene.instance_names]
+
+
+def _from_benchmark(scene: AvdScene, target_ids: frozenset[int]) -> tuple[str, ...] | None:
+    data = read_benchmark_file(scene, "destinations")
+    if data is None:
+        return None
+    path = Path(scene.root) / BENCHMARK_DIR / "destinations.json"
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected an object {{instance_name: [image names]}}")
+    out: list[str] = []
+    found = False
+    for name in _names_of(scene, target_ids):
+        if name not in data:
+            continue
+        found = True
+        images = data[name]
+        if not isinstance(images, list) or not all(isinstance(s, str) for s in images):
+            raise DataError(f"{path}: entry {name!r} is not a list of image names")
+        for im in images:
+            if im not in scene.index:
+                raise DataError(f"{path}: entry {name!r} lists {im!r}, which is not an image of scene {scene.name}")
+            if im not in out:
+                out.append(im)
+    return tuple(out) if found and out else None
+
+
+def derive_destinations(scene: AvdScene, target_ids: frozenset[int], rule: DestinationRuleConfig = DestinationRuleConfig()) -> tuple[str, ...]:
+    """The derived rule of the module docstring; empty only if the target has no box at all."""
+    k = scene.intrinsics
+    w, h = float(k.width), float(k.height)
+    ranked: list[tuple[int, str]] = []
+    passing: list[tuple[int, str]] = []
+    for im in scene.images:
+        boxes = [b for b in im.boxes if b.instance_id in target_ids]
+        if not boxes:
+            continue
+        ranked.append((max(b.area_px for b in boxes), im.name))
+        good = [
+            b.area_px
+            for b in boxes
+            if b.area_px >= rule.min_box_area_fraction * w * h
+            and max(abs(b.centre_px[0] - w / 2) / (w / 2), abs(b.centre_px[1] - h / 2) / (h / 2)) <= rule.max_centre_offset
+        ]
+        if good:
+            passing.append((max(good), im.name))
+    order = lambda t: (-t[0], t[1])  # noqa: E731 - largest box first, then name
+    if passing:
+        return tuple(n for _, n in sorted(passing, key=order)[: rule.n_images])
+    return tuple(n for _, n in sorted(ranked, key=order)[:1])
+
+
+def destination_set(scene: AvdScene, target_ids: frozenset[int], rule: DestinationRuleConfig = DestinationRuleConfig()) -> DestinationSet:
+    """Destination images of a target, from ``AVDB/destinations.json`` or the derived rule.
+
+    Raises `DataError` if the benchmark file is malformed, or if the target has no destination
+    (it appears in no image).
+    """
+    if rule.use_benchmark_files:
+        images = _from_benchmark(scene, frozenset(target_ids))
+        if images is not None:
+            return DestinationSet(images, f"{BENCHMARK_DIR}/destinations.json")
+    images = derive_destinations(scene, frozenset(target_ids), rule)
+    if not images:
+        raise DataError(f"{scene.root}: no image shows target ids {sorted(target_ids)}, so it has no destination")
+    source = f"rule:n={rule.n_images},min_area={rule.min_box_area_fraction:g},max_offset={rule.max_centre_offset:g}"
+    return DestinationSet(images, source)
+
+
+def destination_images(scene: AvdScene, target_ids: frozenset[int], rule: DestinationRuleConfig = DestinationRuleConfig()) -> list[str]:
+    """Image names of the target's destinations (see `destination_set`)."""
+    return list(destination_set(scene, target_ids, rule).images)
+
+
+def _pose(pose_graph: PoseGraph, p: int | str) -> int:
+    return pose_graph.index_of(p) if isinstance(p, str) else int(p)
+
+
+def shortest_path_length(
+    pose_graph: PoseGraph,
+    start: int | str,
+    destinations: Iterable[int | str],
+    actions: tuple[str, ...] = POMP_ACTIONS,
+    move_graph: MoveGraph | None = None,
+) -> int:
+    """Fewest moves from `start` to the nearest destination (poses or image names); -1 if none is reachable."""
+    mg = move_graph if move_graph is not None else MoveGraph(pose_graph, actions)
+    goals = [_pose(pose_graph, d) for d in destinations]
+    if not goals:
+        return UNREACHABLE
+    return int(mg.distances_to_set(goals)[_pose(pose_graph, start)])

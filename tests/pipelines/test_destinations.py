@@ -1,0 +1,112 @@
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from docking.path import MoveGraph
+from mapping.avd import load_scene
+from mapping.errors import DataError
+from mapping.posegraph import POMP_ACTIONS
+from pipelines.destinations import (
+    DestinationRuleConfig,
+    destination_images,
+    destination_set,
+    read_benchmark_file,
+    shortest_path_length,
+)
+from tests.pipelines.scenes import COKE, SOFTSOAP, write_box_scene
+
+# Minimal-scene images are 1920x1080 (AVD's default intrinsics, no JPEGs).
+W, H = 1920, 1080
+
+
+def _boxes(i, name):
+    """Image i: a coke box of side 20 + 10 i; centred for even i, at the left edge for odd i."""
+    s = 20 + 10 * i
+    if i % 2 == 0:
+        x0, y0 = W // 2 - s // 2, H // 2 - s // 2
+    else:
+        x0, y0 = 0, H // 2 - s // 2
+    out = [[x0, y0, x0 + s - 1, y0 + s - 1, COKE, 1]]
+    if i == 3:
+        out.append([0, 0, 9, 9, SOFTSOAP[1], 3])
+    return out
+
+
+@pytest.fixture()
+def scene_dir(tmp_path):
+    return write_box_scene(tmp_path / "Home_902_1", n_positions=2, boxes_per_image=_boxes)
+
+
+def test_default_rule_is_the_five_largest_boxes(scene_dir):
+    scene = load_scene(scene_dir)
+    names = [im.name for im in scene.images]
+    ds = destination_set(scene, frozenset({COKE}))
+    assert ds.images == tuple(names[i] for i in (23, 22, 21, 20, 19))
+    assert ds.source.startswith("rule:n=5")
+
+
+def test_rule_filters_on_centre_offset_and_area(scene_dir):
+    scene = load_scene(scene_dir)
+    names = [im.name for im in scene.images]
+    centred = DestinationRuleConfig(n_images=3, max_centre_offset=0.2)
+    assert destination_images(scene, frozenset({COKE}), centred) == [names[22], names[20], names[18]]
+    big = DestinationRuleConfig(min_box_area_fraction=(230 * 230) / (W * H), max_centre_offset=0.2)
+    assert destination_images(scene, frozenset({COKE}), big) == [names[22]]  # side 240 passes, 220 fails
+    # Nothing passes: still one destination, the largest box anywhere.
+    none = DestinationRuleConfig(min_box_area_fraction=0.9)
+    assert destination_images(scene, frozenset({COKE}), none) == [names[23]]
+    assert destination_images(scene, frozenset(SOFTSOAP)) == [names[3]]
+
+
+def test_benchmark_file_wins_and_groups_take_the_union(scene_dir):
+    scene = load_scene(scene_dir)
+    names = [im.name for im in scene.images]
+    (scene_dir / "AVDB").mkdir()
+    (scene_dir / "AVDB" / "destinations.json").write_text(json.dumps({"coca_cola_glass_bottle": [names[1], names[0]], "softsoap_23": [names[5]], "softsoap_24": [names[0], names[7]]}))
+    scene = load_scene(scene_dir)
+    ds = destination_set(scene, frozenset({COKE}))
+    assert ds.images == (names[1], names[0]) and ds.source == "AVDB/destinations.json"
+    assert destination_images(scene, frozenset(SOFTSOAP)) == [names[5], names[0], names[7]]
+    assert destination_set(scene, frozenset({COKE}), DestinationRuleConfig(use_benchmark_files=False)).source.startswith("rule")
+
+
+@pytest.mark.parametrize("content, what", [("[]", "expected an object"), ('{"coca_cola_glass_bottle": "x"}', "not a list"),
+                                           ('{"coca_cola_glass_bottle": ["nope.jpg"]}', "not an image"), ("{", "not a readable JSON")])
+def test_bad_benchmark_file(scene_dir, content, what):
+    (scene_dir / "AVDB").mkdir()
+    (scene_dir / "AVDB" / "destinations.json").write_text(content)
+    with pytest.raises(DataError, match=what):
+        destination_images(load_scene(scene_dir), frozenset({COKE}))
+
+
+def test_shortest_path_length_in_moves(scene_dir):
+    scene = load_scene(scene_dir)
+    g = scene.pose_graph()
+    names = [im.name for im in scene.images]
+    # Fixture: 2 positions x 12 views; forward only from view 0 of position 0 to view 0 of position 1.
+    assert shortest_path_length(g, names[0], [names[12]]) == 1
+    assert shortest_path_length(g, names[3], [names[12]]) == 4  # 3 rotations back to view 0, then forward
+    assert shortest_path_length(g, 5, [5, 12]) == 0
+    assert shortest_path_length(g, 0, []) == -1
+
+
+def test_agrees_with_the_synthetic_benchmark_files(tiny_scene):
+    """Our BFS over the benchmark move set reproduces AVDB/shortest_paths.json of a synthetic scene."""
+    scene_dir = tiny_scene
+    scene = load_scene(scene_dir)
+    g = scene.pose_graph()
+    mg = MoveGraph(g, POMP_ACTIONS)
+    paths = read_benchmark_file(scene, "shortest_paths")
+    checked = 0
+    for name, per_start in paths.items():
+        ids = frozenset({scene.instance_ids[name]})
+        dests = destination_images(scene, ids)
+        d = mg.distances_to_set([g.index_of(n) for n in dests])
+        for start, n_moves in per_start.items():
+            assert d[g.index_of(start)] == n_moves, (name, start)
+            checked += 1
+    assert checked > 0
+    assert np.all(d >= -1)
