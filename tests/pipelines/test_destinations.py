@@ -110,3 +110,28 @@ def test_agrees_with_the_synthetic_benchmark_files(tiny_scene):
             checked += 1
     assert checked > 0
     assert np.all(d >= -1)
+
+
+@pytest.mark.real_avd
+def test_real_eat_targets_have_reachable_derived_destinations():
+    """Real AVD metadata (no AVDB files): every EAT episode's target resolves, gets the default 5
+    destinations and a finite shortest path from its start."""
+    import csv
+
+    from mapping.datasets import default_avd_root
+
+    root = default_avd_root()
+    episodes = root / "eat_test_setups" / "exploration_familiar_objects_familiar_scenes.csv"
+    if not episodes.is_file():
+        pytest.skip(f"real AVD metadata not found at {root} (set POMP_AVD_ROOT)")
+    from pipelines.detectors import resolve_target
+
+    rows = [r for r in csv.reader(episodes.open()) if r and r[0] == "Home_005_2"]
+    scene = load_scene(root / "Home_005_2")
+    g = scene.pose_graph()
+    mg = MoveGraph(g)
+    for target in sorted({r[1] for r in rows}):
+        ds = destination_set(scene, resolve_target(target, scene))
+        assert len(ds.images) == 5 and ds.source.startswith("rule:")
+        lengths = [shortest_path_length(g, r[2], ds.images, move_graph=mg) for r in rows if r[1] == target]
+        assert len(lengths) == 100 and min(lengths) >= 0
