@@ -7,7 +7,7 @@ cylinder, given by its bounding box; the preset geometry comes from
 draws colours and places the targets.
 
 Targets go on low surfaces (categories in ``surface_categories``, tops below the default map band)
-or on the floor next to a wall or a piece of furniture, never in a tall item's footprint; their
+or on the floor at the foot of a wall, never in a tall item's footprint; their
 heights are capped so that their tops stay below ``target_top_max_m`` (just under the default band),
 so their grid cells are candidates and not occlusions.
 """
@@ -236,11 +236,11 @@ def _place_targets(spec: dict, params: dict, instances: dict[str, int], solids: 
             ):
                 continue  # e.g. under a sofa's back or against a shelving unit
             if on_floor:
-                # On the floor: clear of every obstacle, but within 0.15 m of one (at a wall's or a
-                # cupboard's foot, not in the middle of a walkway).
+                # On the floor: clear of every obstacle, but within 0.15 m of a wall (at its foot,
+                # not in a walkway between pieces of furniture, where it would cut the viewpoints).
                 if any(_overlap_2d(mn[:2], mx[:2], o.min_xyz_m[:2], o.max_xyz_m[:2], 0.03) for o in obstacles):
                     continue
-                if not any(_overlap_2d(mn[:2], mx[:2], o.min_xyz_m[:2], o.max_xyz_m[:2], 0.15) for o in obstacles):
+                if not any(_overlap_2d(mn[:2], mx[:2], o.min_xyz_m[:2], o.max_xyz_m[:2], 0.15) for o in obstacles if o.kind == "wall"):
                     continue
                 if _near_gap(spec, (cx, cy), 0.6):
                     continue
