@@ -1,0 +1,141 @@
+"""Beliefs over the hidden state.
+
+`CategoricalBelief`: the exact posterior over the target's candidate cell in the active-search
+POMDP. The pose and the visited set are known, so the belief is a distribution b over the K
+candidate columns, and an observation o at pose p updates it by Bayes' rule with the detector
+model:
+
+    b'(t) ∝ b(t) · P(o | seen(p, t)),   P(1 | seen) = 1 - miss,  P(1 | not seen) = false positive.
+
+Only the columns seen from p get a different factor from the rest, so an update is one vector
+multiply over K plus a gather over the seen columns.
+
+`ParticleBelief`: POMCP's unweighted particle belief over packed model states, updated by the
+engine's rejection filter with reinvigoration (`planning.pomcp.update_particles`); used by the
+validation models. The active-search planner keeps its particles as target cells and
+reinvigorates them from the exact posterior (`planning.planner`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapping.visibility import VisibilityCache
+from planning.models.base import Model
+from planning.pomcp import propagate, update_particles
+from planning.rng import sample_categorical
+
+
+def entropy(p: np.ndarray) -> float:
+    """Shannon entropy of a probability vector, nats."""
+    p = p[p > 0]
+    return float(-(p * np.log(p)).sum())
+
+
+class CategoricalBelief:
+    """Exact posterior over K candidate cells given (pose, observation) history and a detector model."""
+
+    def __init__(
+        self,
+        prior: np.ndarray,
+        visibility: VisibilityCache,
+        miss_probability: float = 0.0,
+        false_positive_probability: float = 0.0,
+        recovery_error_probability: float = 0.1,
+    ):
+        self.prior = _normalised_prior(prior, visibility.n_candidates)
+        self.visibility = visibility
+        self.miss = float(miss_probability)
+        self.false_positive = float(false_positive_probability)
+        self.recovery_error = float(recovery_error_probability)
+        self.probs = self.prior.copy()
+        self.history: list[tuple[int, int]] = []
+        self.recovered = False  # True once an update contradicted the detector model
+
+    def likelihood(self, pose: int, observation: int, miss: float, false_positive: float) -> np.ndarray:
+        """P(observation | target in each column) at `pose`, float64 (K,)."""
+        w = np.full(self.visibility.n_candidates, false_positive if observation else 1.0 - false_positive)
+        w[self.visibility.seen_from(pose)] = (1.0 - miss) if observation else miss
+        return w
+
+    def update(self, pose: int, observation: int) -> bool:
+        """Condition on `observation` (0/1) at `pose`. Returns True if the belief had to recover.
+
+        Recovery: when the observation has probability zero under the current belief (say a
+        detection at a pose that sees no remaining candidate, under a deterministic detector
+        model), the posterior is recomputed from the prior over the whole history with each
+        detector error rate raised to at least `recovery_error_probability`.
+        """
+        self.history.append((int(pose), int(observation)))
+        b = self.probs * self.likelihood(pose, observation, self.miss, self.false_positive)
+        total = b.sum()
+        if total > 1e-300:
+            self.probs = b / total
+            return False
+        self.recovered = True
+        self.probs = self._recompute(max(self.miss, self.recovery_error), max(self.false_positive, self.recovery_error))
+        return True
+
+    def _recompute(self, miss: float, false_positive: float) -> np.ndarray:
+        log_b = np.log(np.maximum(self.prior, 1e-300))
+        for pose, obs in self.history:
+            log_b += np.log(self.likelihood(pose, obs, miss, false_positive))
+        log_b -= log_b.max()
+        b = np.exp(log_b) * (self.prior > 0)
+        return b / b.sum()
+
+    def sample(self, n: int, rng: np.ndarray) -> np.ndarray:
+        """int64 (n,) candidate columns drawn from the posterior with generator `rng` (`planning.rng`)."""
+        return sample_categorical(self.probs, n, rng)
+
+    def entropy(self) -> float:
+        return entropy(self.probs)
+
+
+def _normalised_prior(prior: np.ndarray | None, k: int) -> np.ndarray:
+    if prior is None:
+        return np.full(k, 1.0 / k)
+    p = np.asarray(prior, dtype=np.float64)
+    if p.shape != (k,):
+        raise ValueError(f"prior must have shape ({k},) (one weight per candidate cell), got {p.shape}")
+    if not np.all(np.isfinite(p)) or (p < 0).any() or not p.sum() > 0:
+        raise ValueError("prior must be finite, non-negative and not all zero")
+    return p / p.sum()
+
+
+@dataclass(frozen=True)
+class ParticleUpdate:
+    """What a particle-filter update did.
+
+    Attributes:
+        n_kept: particles accepted by rejection sampling.
+        n_reinvigorated: particles added by reinvigoration.
+        recovered: True if no particle explained the observation and the belief was rebuilt.
+    """
+
+    n_kept: int
+    n_reinvigorated: int
+    recovered: bool
+
+
+class ParticleBelief:
+    """POMCP's unweighted particle belief over a model's packed states."""
+
+    def __init__(self, particles: np.ndarray, tries_per_particle: int = 8):
+        self.particles = np.ascontiguousarray(particles, dtype=np.int64)
+        self.n = self.particles.shape[0]
+        self.tries_per_particle = tries_per_particle
+
+    def update(self, model: Model, action: int, observation: int, rng: np.ndarray) -> ParticleUpdate:
+        """Rejection filter + reinvigoration; if no particle explains the observation, keep the
+        particles propagated through `action` without conditioning (and report it)."""
+        out, kept, reinv = update_particles(
+            model, self.particles, action, observation, self.n, self.tries_per_particle * self.n, True, rng
+        )
+        if kept == 0:
+            self.particles = propagate(model, self.particles, action, rng)
+            return ParticleUpdate(0, 0, True)
+        self.particles = out
+        return ParticleUpdate(kept, reinv, False)

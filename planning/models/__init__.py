@@ -1,0 +1,1 @@
+"""POMDP models for the compiled POMCP engine: the active-search model and two validation models."""

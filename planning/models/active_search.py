@@ -1,0 +1,244 @@
+"""The active visual search POMDP of the POMP paper (Wang et al., BMVC 2020, section 3.1).
+
+State: the agent's pose (a node of the pose graph), the target's candidate cell (a column of
+the visibility matrix) and the set of poses visited in this run. Actions: the pose graph's moves
+(`PlannerConfig.actions`; a blocked move stays in place). A step moves on the graph; if the new
+pose sees the target cell and the detector fires, the reward is `found_reward` and the episode
+ends; otherwise the reward is `step_reward`, or `revisit_reward` when the new pose was visited
+before in this run (a blocked move is thus a revisit). Observation: 1 if the detector reports the
+target from the new pose, else 0, with P(0 | seen) = miss and P(1 | not seen) = false positive
+(both 0: the paper's deterministic model, observation = seen).
+
+State packing (int64): pose * K + target, K the number of candidate cells. The visited set is
+history, not state: the real run's visited poses (`real_visited`) plus, per simulation, a stamp
+``stamp[pose] == sim_id`` for the poses this simulation visited, so starting a simulation is one
+increment and never clears an array.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from mapping.posegraph import PoseGraph
+from mapping.visibility import VisibilityCache
+from planning.config import DetectorModelConfig, RewardConfig
+from planning.models.base import Model, bind
+from planning.rawptr import address, i32p, i64p, store, u8p
+from planning.rng import randint, uniform
+
+ROLLOUT_POLICIES = ("random", "unvisited")
+
+
+class ActiveSearchParams(NamedTuple):
+    """Compiled view of `ActiveSearch` (array fields are addresses, see `planning.rawptr`)."""
+
+    n_actions: int
+    n_obs: int
+    n_poses: int
+    n_candidates: int
+    transitions: int  # int32 (N, A) next pose per action, blocked = stay
+    indptr: int  # int64 (N+1,) visibility CSR row pointers
+    indices: int  # int32 (nnz,) candidate columns seen from each pose, ascending per row
+    found_reward: float
+    step_reward: float
+    revisit_reward: float
+    miss_probability: float
+    false_positive_probability: float
+    deterministic: bool
+    unvisited_rollout: bool
+    real_visited: int  # uint8 (N,) 1 for poses visited in the real run
+    stamp: int  # int64 (N,) simulation id that last visited each pose
+    sim_id: int  # int64 (1,) id of the current simulation
+
+
+class ActiveSearch(Model):
+    """The active-search model over a pose graph and a visibility cache."""
+
+    def __init__(
+        self,
+        transitions: np.ndarray,
+        visibility: VisibilityCache,
+        rewards: RewardConfig = RewardConfig(),
+        detector: DetectorModelConfig = DetectorModelConfig(),
+        rollout_policy: str = "random",
+    ):
+        """
+        Args:
+            transitions: int (N, A) next pose of each pose and action, a blocked move = stay
+                (`PoseGraph.transitions`).
+            visibility: which candidate cells each pose sees (N rows).
+        """
+        super().__init__()
+        if rollout_policy not in ROLLOUT_POLICIES:
+            raise ValueError(f"rollout_policy {rollout_policy!r} is not one of {ROLLOUT_POLICIES}")
+        self.transitions = np.ascontiguousarray(transitions, dtype=np.int32)
+        n, a = self.transitions.shape
+        if visibility.n_poses != n:
+            raise ValueError(f"the visibility cache has {visibility.n_poses} poses, the pose graph {n}")
+        if n == 0 or visibility.n_candidates == 0:
+            raise ValueError("the active-search model needs at least one pose and one candidate cell")
+        if self.transitions.min() < 0 or self.transitions.max() >= n:
+            raise ValueError("transitions must name poses 0..N-1 (blocked moves as staying in place)")
+        self.visibility = visibility
+        self.indptr = np.ascontiguousarray(visibility.indptr, dtype=np.int64)
+        self.indices = np.ascontiguousarray(visibility.indices, dtype=np.int32)
+        if self.indices.size == 0:
+            self.indices = np.zeros(1, dtype=np.int32)  # a valid address; never read (all rows empty)
+        self.real_visited = np.zeros(n, dtype=np.uint8)
+        self.reward_range = float(rewards.found_reward - min(rewards.step_reward, rewards.revisit_reward))
+        own = self._own
+        self.params = ActiveSearchParams(
+            n_actions=a,
+            n_obs=2,
+            n_poses=n,
+            n_candidates=visibility.n_candidates,
+            transitions=own(self.transitions),
+            indptr=own(self.indptr),
+            indices=own(self.indices),
+            found_reward=float(rewards.found_reward),
+            step_reward=float(rewards.step_reward),
+            revisit_reward=float(rewards.revisit_reward),
+            miss_probability=float(detector.miss_probability),
+            false_positive_probability=float(detector.false_positive_probability),
+            deterministic=detector.miss_probability == 0 and detector.false_positive_probability == 0,
+            unvisited_rollout=rollout_policy == "unvisited",
+            real_visited=own(self.real_visited),
+            stamp=own(np.full(n, -1, dtype=np.int64)),
+            sim_id=own(np.zeros(1, dtype=np.int64)),
+        )
+
+    @classmethod
+    def from_pose_graph(cls, pose_graph: PoseGraph, visibility: VisibilityCache, actions: tuple[str, ...], **kw) -> "ActiveSearch":
+        return cls(pose_graph.transitions(actions), visibility, **kw)
+
+    def state(self, pose: int, target: int) -> int:
+        return int(pose) * self.params.n_candidates + int(target)
+
+    def visit(self, pose: int) -> None:
+        """Mark a pose visited by the real run."""
+        self.real_visited[pose] = 1
+
+    def reset_history(self) -> None:
+        self.real_visited[:] = 0
+
+    def filter_targets(self, targets: np.ndarray, pose: int, observation: int, n_out: int, max_tries: int, rng: np.ndarray) -> tuple[np.ndarray, int]:
+        """POMCP's rejection filter on target particles after `observation` at `pose`.
+
+        Returns (int64 (n_out,) particles, n_kept); only the first n_kept are meaningful.
+        """
+        return _filter_targets(self.params, targets, int(pose), int(observation), int(n_out), int(max_tries), address(rng))
+
+
+@njit(cache=True, inline="always")
+def sees(m, pose, target):
+    """Whether `pose` sees candidate column `target` (binary search in its CSR row)."""
+    lo = i64p(m.indptr)[pose]
+    hi = i64p(m.indptr)[pose + 1]
+    cols = i32p(m.indices)
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        c = cols[mid]
+        if c < target:
+            lo = mid + 1
+        elif c > target:
+            hi = mid
+        else:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _detect(m, seen, rng):
+    if m.deterministic:
+        return 1 if seen else 0
+    u = uniform(rng)
+    if seen:
+        return 1 if u >= m.miss_probability else 0
+    return 1 if u < m.false_positive_probability else 0
+
+
+@njit(cache=True, inline="always")
+def avs_step(m, s, a, rng):
+    k = m.n_candidates
+    pose = s // k
+    target = s - pose * k
+    nxt = np.int64(i32p(m.transitions)[pose * m.n_actions + a])
+    s2 = nxt * k + target
+    seen = sees(m, nxt, target)
+    o = _detect(m, seen, rng)
+    if seen and o == 1:
+        return s2, o, m.found_reward, True
+    sid = i64p(m.sim_id)[0]
+    stamp = i64p(m.stamp)
+    revisit = u8p(m.real_visited)[nxt] != 0 or stamp[nxt] == sid
+    store(stamp, nxt, sid)
+    return s2, o, (m.revisit_reward if revisit else m.step_reward), False
+
+
+@njit(cache=True, inline="always")
+def avs_rollout_action(m, s, rng):
+    if not m.unvisited_rollout:
+        return randint(rng, m.n_actions)
+    pose = s // m.n_candidates
+    sid = i64p(m.sim_id)[0]
+    n_new = 0
+    pick = -1
+    for a in range(m.n_actions):
+        nxt = i32p(m.transitions)[pose * m.n_actions + a]
+        if u8p(m.real_visited)[nxt] == 0 and i64p(m.stamp)[nxt] != sid:
+            n_new += 1
+            if randint(rng, n_new) == 0:  # reservoir sampling: uniform over the new ones
+                pick = a
+    return pick if pick >= 0 else randint(rng, m.n_actions)
+
+
+@njit(cache=True, inline="always")
+def avs_is_legal(m, s, a):
+    return True
+
+
+@njit(cache=True, inline="always")
+def avs_begin_simulation(m):
+    p = i64p(m.sim_id)
+    store(p, 0, p[0] + 1)
+
+
+@njit(cache=True, inline="always")
+def avs_perturb(m, s, rng):
+    pose = s // m.n_candidates
+    return pose * m.n_candidates + randint(rng, m.n_candidates)
+
+
+@njit(cache=True, inline="always")
+def avs_consistent(m, s, a, o, rng):
+    k = m.n_candidates
+    pose = s // k
+    return _detect(m, sees(m, pose, s - pose * k), rng) == o
+
+
+@njit(cache=True)
+def _filter_targets(m, targets, pose, observation, n_out, max_tries, rng):
+    out = np.empty(n_out, dtype=np.int64)
+    n = 0
+    tries = 0
+    while n < n_out and tries < max_tries:
+        tries += 1
+        t = targets[randint(rng, targets.shape[0])]
+        if _detect(m, sees(m, pose, t), rng) == observation:
+            out[n] = t
+            n += 1
+    return out, n
+
+
+bind(
+    ActiveSearchParams,
+    step=avs_step,
+    rollout_action=avs_rollout_action,
+    is_legal=avs_is_legal,
+    begin_simulation=avs_begin_simulation,
+    perturb=avs_perturb,
+    consistent=avs_consistent,
+)
