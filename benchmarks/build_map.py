@@ -53,7 +53,7 @@ def bare_integration(scene_dir: Path, names: list[str], cfg) -> float:
         ext = o3c.Tensor(np.linalg.inv(im.T_world_cam), o3c.float64)
         coords = vbg.compute_unique_block_coordinates(depth, K, ext, 1000.0, cfg.depth_max_m, trunc)
         if colour:
-            rgb = o3d.t.io.read_image(str(scene.rgb_path(im.name))).to(o3c.float32, scale=1.0 / 255.0)
+            rgb = o3d.t.io.read_image(str(scene.rgb_path(im.name)))  # uint8 with uint16 depth: supported
             vbg.integrate(coords, depth, rgb, K, K, ext, 1000.0, cfg.depth_max_m, trunc)
         else:
             vbg.integrate(coords, depth, K, ext, 1000.0, cfg.depth_max_m, trunc)

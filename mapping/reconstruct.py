@@ -2,7 +2,7 @@
 
 Frames and units: world frame of `mapping.avd` (z up, metres). Each frame is integrated with
 ``extrinsic = inv(T_world_cam)`` (world → camera) into an Open3D ``VoxelBlockGrid`` holding
-``tsdf``, ``weight`` and optionally ``color``; depth is z-depth in metres (``depth_scale = 1``),
+``tsdf``, ``weight`` and optionally ``color``; depth is AVD's uint16 z-depth in mm (``depth_scale = 1000``),
 readings outside ``[depth_min_m, depth_max_m]`` dropped. The floor is the dominant horizontal plane
 among upward-facing surface points well below the camera plane (RANSAC, `segment_plane`).
 
@@ -22,7 +22,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from mapping.avd import AvdScene
+from mapping.avd import DEPTH_UNITS_PER_M, AvdScene
 from mapping.build_config import ReconstructConfig
 from mapping.errors import DataError
 
@@ -108,6 +108,7 @@ def integrate(
 
     Returns ``(vbg, integrated_names, skipped)`` with `skipped` mapping frame name → reason.
     """
+    import cv2
     import open3d as o3d
     import open3d.core as o3c
 
@@ -126,39 +127,41 @@ def integrate(
     K = scene.intrinsics.K
     intrinsic = o3c.Tensor(K, o3c.float64)
     trunc_mult = cfg.sdf_trunc_m / cfg.voxel_size_m
+    min_units = np.uint16(min(65535, round(cfg.depth_min_m * DEPTH_UNITS_PER_M)))
     integrated = []
     for i in progress(idx):
         im = scene.images[i]
-        try:
-            depth = scene.load_depth_m(im.name)
-        except DataError:
+        # Raw uint16 mm depth and uint8 colour go straight to Open3D (its fast path; converting
+        # 1080p frames to float in numpy costs as much as integrating them).
+        raw = cv2.imread(str(scene.depth_path(im.name)), cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
             skipped[im.name] = "depth missing or unreadable"
             continue
-        if depth.shape != (scene.intrinsics.height, scene.intrinsics.width):
+        if raw.shape != (scene.intrinsics.height, scene.intrinsics.width):
             skipped[im.name] = "depth size differs from the intrinsics"
             continue
-        depth[(depth < cfg.depth_min_m) | ~np.isfinite(depth)] = 0.0
-        if not np.any(depth > 0):
+        raw[raw < min_units] = 0
+        if not raw.any():
             skipped[im.name] = "depth empty"
             continue
         rgb = None
         if colour:
-            try:
-                rgb = scene.load_rgb(im.name)
-            except DataError:
+            bgr = cv2.imread(str(scene.rgb_path(im.name)), cv2.IMREAD_COLOR)
+            if bgr is None:
                 skipped[im.name] = "colour missing or unreadable"
                 continue
-            if rgb.shape[:2] != depth.shape:
+            if bgr.shape[:2] != raw.shape:
                 skipped[im.name] = "colour size differs from depth"
                 continue
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         extrinsic = o3c.Tensor(np.linalg.inv(im.T_world_cam), o3c.float64)
-        depth_img = o3d.t.geometry.Image(o3c.Tensor(depth))
-        coords = vbg.compute_unique_block_coordinates(depth_img, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+        depth_img = o3d.t.geometry.Image(o3c.Tensor(raw))
+        coords = vbg.compute_unique_block_coordinates(depth_img, intrinsic, extrinsic, DEPTH_UNITS_PER_M, cfg.depth_max_m, trunc_mult)
         if rgb is not None:
-            colour_img = o3d.t.geometry.Image(o3c.Tensor(rgb.astype(np.float32) * (1.0 / 255.0)))
-            vbg.integrate(coords, depth_img, colour_img, intrinsic, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+            colour_img = o3d.t.geometry.Image(o3c.Tensor(rgb))
+            vbg.integrate(coords, depth_img, colour_img, intrinsic, intrinsic, extrinsic, DEPTH_UNITS_PER_M, cfg.depth_max_m, trunc_mult)
         else:
-            vbg.integrate(coords, depth_img, intrinsic, extrinsic, 1.0, cfg.depth_max_m, trunc_mult)
+            vbg.integrate(coords, depth_img, intrinsic, extrinsic, DEPTH_UNITS_PER_M, cfg.depth_max_m, trunc_mult)
         integrated.append(im.name)
     if not integrated:
         counts = Counter(skipped.values())
