@@ -178,12 +178,11 @@ class ActiveSearchPlanner:
     def plan(self) -> tuple[int, PlanStats]:
         """Search from the current belief; returns (action index into config.actions, stats)."""
         t0 = time.perf_counter()
-        base = np.int64(self._pose) * self.k
         if self.particles is not None:
-            result = self.engine.search(base + self.particles)
+            result = self.engine.search(self.model.states(self._pose, self.particles))
         else:
             support = np.flatnonzero(self.exact.probs)
-            result = self.engine.search(base + support, self.exact.probs[support])
+            result = self.engine.search(self.model.states(self._pose, support), self.exact.probs[support])
         stats = PlanStats(
             simulations=result.simulations,
             seconds=time.perf_counter() - t0,

@@ -9,7 +9,9 @@ before in this run (a blocked move is thus a revisit). Observation: 1 if the det
 target from the new pose, else 0, with P(0 | seen) = miss and P(1 | not seen) = false positive
 (both 0: the paper's deterministic model, observation = seen).
 
-State packing (int64): pose * K + target, K the number of candidate cells. The visited set is
+State packing (int64): ``pose << 32 | target``. "Does pose p see cell t" is one bit of a dense
+N × K bitset (N·K/8 bytes: 1.1 MB for 1716 poses × 5342 cells), read in a few nanoseconds; above
+`BITSET_MAX_BYTES` the model falls back to a binary search in the CSR row. The visited set is
 history, not state: the real run's visited poses (`real_visited`) plus, per simulation, a stamp
 ``stamp[pose] == sim_id`` for the poses this simulation visited, so starting a simulation is one
 increment and never clears an array.
@@ -26,10 +28,12 @@ from mapping.posegraph import PoseGraph
 from mapping.visibility import VisibilityCache
 from planning.config import DetectorModelConfig, RewardConfig
 from planning.models.base import Model, bind
-from planning.rawptr import address, i32p, i64p, store, u8p
+from planning.rawptr import address, i32p, i64p, store, u8p, u64p
 from planning.rng import randint, uniform
 
 ROLLOUT_POLICIES = ("random", "unvisited")
+#: largest visibility bitset the model builds, bytes (beyond it: binary search in the CSR rows)
+BITSET_MAX_BYTES = 256 * 2**20
 
 
 class ActiveSearchParams(NamedTuple):
@@ -42,6 +46,9 @@ class ActiveSearchParams(NamedTuple):
     transitions: int  # int32 (N, A) next pose per action, blocked = stay
     indptr: int  # int64 (N+1,) visibility CSR row pointers
     indices: int  # int32 (nnz,) candidate columns seen from each pose, ascending per row
+    use_bitset: bool
+    bitset: int  # uint64 (N, words) bit t of row p set if pose p sees column t
+    words: int  # uint64 words per bitset row
     found_reward: float
     step_reward: float
     revisit_reward: float
@@ -87,6 +94,12 @@ class ActiveSearch(Model):
         self.indices = np.ascontiguousarray(visibility.indices, dtype=np.int32)
         if self.indices.size == 0:
             self.indices = np.zeros(1, dtype=np.int32)  # a valid address; never read (all rows empty)
+        k = visibility.n_candidates
+        if k >= 2**31 or n >= 2**31:
+            raise ValueError("the active-search model supports fewer than 2**31 poses and candidate cells")
+        words = (k + 63) // 64
+        use_bitset = n * words * 8 <= BITSET_MAX_BYTES
+        self.bitset = _bitset(self.indptr, self.indices, n, words) if use_bitset else np.zeros(1, dtype=np.uint64)
         self.real_visited = np.zeros(n, dtype=np.uint8)
         self.reward_range = float(rewards.found_reward - min(rewards.step_reward, rewards.revisit_reward))
         own = self._own
@@ -98,6 +111,9 @@ class ActiveSearch(Model):
             transitions=own(self.transitions),
             indptr=own(self.indptr),
             indices=own(self.indices),
+            use_bitset=use_bitset,
+            bitset=own(self.bitset),
+            words=words,
             found_reward=float(rewards.found_reward),
             step_reward=float(rewards.step_reward),
             revisit_reward=float(rewards.revisit_reward),
@@ -115,7 +131,12 @@ class ActiveSearch(Model):
         return cls(pose_graph.transitions(actions), visibility, **kw)
 
     def state(self, pose: int, target: int) -> int:
-        return int(pose) * self.params.n_candidates + int(target)
+        """The packed state of the agent at `pose` with the target in column `target`."""
+        return (int(pose) << 32) | int(target)
+
+    def states(self, pose: int, targets: np.ndarray) -> np.ndarray:
+        """int64 packed states of `pose` with each of `targets`."""
+        return (np.int64(pose) << 32) | np.asarray(targets, dtype=np.int64)
 
     def visit(self, pose: int) -> None:
         """Mark a pose visited by the real run."""
@@ -132,9 +153,22 @@ class ActiveSearch(Model):
         return _filter_targets(self.params, targets, int(pose), int(observation), int(n_out), int(max_tries), address(rng))
 
 
+@njit(cache=True)
+def _bitset(indptr, indices, n, words):
+    bits = np.zeros(n * words, dtype=np.uint64)
+    for p in range(n):
+        for j in range(indptr[p], indptr[p + 1]):
+            t = indices[j]
+            bits[p * words + (t >> 6)] |= np.uint64(1) << np.uint64(t & 63)
+    return bits
+
+
 @njit(cache=True, inline="always")
 def sees(m, pose, target):
-    """Whether `pose` sees candidate column `target` (binary search in its CSR row)."""
+    """Whether `pose` sees candidate column `target` (a bit of the bitset, or a binary search)."""
+    if m.use_bitset:
+        word = u64p(m.bitset)[pose * m.words + (target >> 6)]
+        return (word >> np.uint64(target & 63)) & np.uint64(1) != 0
     lo = i64p(m.indptr)[pose]
     hi = i64p(m.indptr)[pose + 1]
     cols = i32p(m.indices)
@@ -162,11 +196,10 @@ def _detect(m, seen, rng):
 
 @njit(cache=True, inline="always")
 def avs_step(m, s, a, rng):
-    k = m.n_candidates
-    pose = s // k
-    target = s - pose * k
+    pose = s >> 32
+    target = s & 0xFFFFFFFF
     nxt = np.int64(i32p(m.transitions)[pose * m.n_actions + a])
-    s2 = nxt * k + target
+    s2 = (nxt << 32) | target
     seen = sees(m, nxt, target)
     o = _detect(m, seen, rng)
     if seen and o == 1:
@@ -182,7 +215,7 @@ def avs_step(m, s, a, rng):
 def avs_rollout_action(m, s, rng):
     if not m.unvisited_rollout:
         return randint(rng, m.n_actions)
-    pose = s // m.n_candidates
+    pose = s >> 32
     sid = i64p(m.sim_id)[0]
     n_new = 0
     pick = -1
@@ -208,15 +241,12 @@ def avs_begin_simulation(m):
 
 @njit(cache=True, inline="always")
 def avs_perturb(m, s, rng):
-    pose = s // m.n_candidates
-    return pose * m.n_candidates + randint(rng, m.n_candidates)
+    return (s & ~np.int64(0xFFFFFFFF)) | randint(rng, m.n_candidates)
 
 
 @njit(cache=True, inline="always")
 def avs_consistent(m, s, a, o, rng):
-    k = m.n_candidates
-    pose = s // k
-    return _detect(m, sees(m, pose, s - pose * k), rng) == o
+    return _detect(m, sees(m, s >> 32, s & 0xFFFFFFFF), rng) == o
 
 
 @njit(cache=True)

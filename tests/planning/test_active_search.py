@@ -9,7 +9,7 @@ from mapping.posegraph import POMP_ACTIONS
 from mapping.visibility import VisibilityCache
 from planning.belief import CategoricalBelief, entropy
 from planning.config import BeliefConfig, DetectorModelConfig, PlannerConfig, RewardConfig, SearchConfig
-from planning.models.active_search import ActiveSearch
+from planning.models.active_search import ActiveSearch, sees
 from planning.planner import ActiveSearchPlanner, PlanningInputError
 from planning.pomcp import env_step
 from planning.rawptr import address
@@ -285,3 +285,26 @@ def test_unvisited_rollouts_and_custom_rewards_run(small_scene):
     assert s.simulations == 128
     u = p.update(a, int(p.transitions[0, a]), 1)  # a (noisy) detection
     assert not u.recovered and p.belief().sum() == pytest.approx(1.0)
+
+
+@njit
+def _sees_all(params, n, k):
+    out = np.zeros((n, k), dtype=np.bool_)
+    for p in range(n):
+        for t in range(k):
+            out[p, t] = sees(params, p, t)
+    return out
+
+
+def test_bitset_and_binary_search_agree_with_the_cache(small_scene, monkeypatch):
+    import planning.models.active_search as avs
+
+    vis = small_scene.visibility
+    dense = vis.to_scipy().toarray()
+    trans = small_scene.pose_graph.transitions(POMP_ACTIONS)
+    fast = ActiveSearch(trans, vis)
+    monkeypatch.setattr(avs, "BITSET_MAX_BYTES", 0)
+    slow = ActiveSearch(trans, vis)
+    assert fast.params.use_bitset and not slow.params.use_bitset
+    for m in (fast, slow):
+        np.testing.assert_array_equal(_sees_all(m.params, vis.n_poses, vis.n_candidates), dense)
