@@ -251,7 +251,8 @@ def evaluate(
     """Run (or resume) an evaluation and write its report into `report_dir`.
 
     `infos` may stand in for reading the bundles (tests); `runner` must be a picklable top-level
-    function for the process and Ray executors.
+    function for the process and Ray executors. The local executor spawns its workers, so a script
+    that calls this with ``workers > 1`` needs the usual ``if __name__ == "__main__":`` guard.
     """
     if executor not in EXECUTORS:
         raise PompError(f"executor {executor!r} is not one of {EXECUTORS}")
