@@ -82,7 +82,10 @@ def pomdp_py_rocksample(steps: int) -> dict | None:
     except ImportError as exc:
         print(f"pomdp-py: NOT INSTALLED ({exc}); install the optional extra: .venv/bin/pip install pomdp-py")
         return None
+    import contextlib
+    import io
     import random
+    from importlib.metadata import version as dist_version
 
     random.seed(0)
     rock_locs = {xy: i for i, xy in enumerate(ROCKS_7_8)}
@@ -101,11 +104,12 @@ def pomdp_py_rocksample(steps: int) -> dict | None:
         problem.env.state_transition(action, execute=True)
         obs = problem.env.provide_observation(problem.agent.observation_model, action)
         problem.agent.update_history(action, obs)
-        planner.update(problem.agent, action, obs)
+        with contextlib.redirect_stdout(io.StringIO()):  # its particle reinvigoration prints a line per step
+            planner.update(problem.agent, action, obs)
         if problem.env.state.terminal:
             break
     rate = n_sims / secs
-    version = getattr(pomdp_py, "__version__", "?")
+    version = dist_version("pomdp-py")
     print(f"pomdp-py {version} POMCP on RockSample(7,8): {n_sims} sims in {secs:.2f} s = {rate:,.0f} sims/s")
     return {"sims_per_s": rate, "simulations": n_sims, "seconds": secs, "version": version}
 

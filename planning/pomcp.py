@@ -37,8 +37,7 @@ from numba import njit
 
 from planning.config import SearchConfig
 from planning.models.base import Model
-from planning.rawptr import address
-from planning.rng import randint, uniform
+from planning.rng import randint, state_address, uniform
 
 #: simulations per compiled call when searching to a time budget (the clock is read between calls)
 TIME_BATCH = 32
@@ -90,7 +89,7 @@ class POMCP:
         self.params = model.params
         self.config = config
         self.rng = rng
-        self._rng = address(rng)
+        self._rng = state_address(rng)
         c = config.exploration_constant
         self.c = float(c if c is not None else model.reward_range)
         self.max_depth = horizon(config.gamma, config.epsilon, config.max_depth)
@@ -408,7 +407,7 @@ def update_particles(
     """
     out, n_kept, n_reinv = _update_particles(
         model.params, np.ascontiguousarray(particles, dtype=np.int64), int(action), int(observation),
-        int(n_out), int(max_tries), bool(reinvigorate), address(rng),
+        int(n_out), int(max_tries), bool(reinvigorate), state_address(rng),
     )  # fmt: skip
     return out, int(n_kept), int(n_reinv)
 
@@ -449,7 +448,7 @@ def env_step(model: Model, state: int, action: int, rng: np.ndarray) -> tuple[in
 
     Returns (next_state, observation, reward, terminal).
     """
-    s, o, r, t = _env_step(model.params, int(state), int(action), address(rng))
+    s, o, r, t = _env_step(model.params, int(state), int(action), state_address(rng))
     return int(s), int(o), float(r), bool(t)
 
 
@@ -461,7 +460,7 @@ def _env_step(model, state, action, rng):
 
 def propagate(model: Model, particles: np.ndarray, action: int, rng: np.ndarray) -> np.ndarray:
     """Each particle stepped with `action`, not conditioned on any observation (belief recovery)."""
-    return _propagate(model.params, np.ascontiguousarray(particles, dtype=np.int64), int(action), address(rng))
+    return _propagate(model.params, np.ascontiguousarray(particles, dtype=np.int64), int(action), state_address(rng))
 
 
 @njit(cache=True)

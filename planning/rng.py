@@ -41,9 +41,16 @@ def make_rng(seed: int) -> np.ndarray:
     return np.array(words, dtype=np.uint64)
 
 
+def state_address(rng: np.ndarray) -> int:
+    """The address compiled code takes for generator `rng`, after checking it is one (see `make_rng`)."""
+    if not isinstance(rng, np.ndarray) or rng.dtype != np.uint64 or rng.shape != (4,):
+        raise TypeError("a generator is the uint64 (4,) array of planning.rng.make_rng")
+    return address(rng)
+
+
 def spawn(rng: np.ndarray) -> np.ndarray:
     """An independent child generator drawn from `rng` (advances `rng`)."""
-    return make_rng(int(_next_u64_py(address(rng))) >> 1)
+    return make_rng(int(_next_u64_py(state_address(rng))) >> 1)
 
 
 @njit(inline="always")
@@ -96,7 +103,7 @@ def sample_categorical(weights: np.ndarray, n: int, rng: np.ndarray) -> np.ndarr
     cdf = np.cumsum(np.asarray(weights, dtype=np.float64))
     if not cdf.size or not cdf[-1] > 0:
         raise ValueError("sample_categorical needs weights with a positive sum")
-    return _sample_cdf(cdf, int(n), address(rng))
+    return _sample_cdf(cdf, int(n), state_address(rng))
 
 
 @njit(cache=True)

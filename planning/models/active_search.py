@@ -28,8 +28,8 @@ from mapping.posegraph import PoseGraph
 from mapping.visibility import VisibilityCache
 from planning.config import DetectorModelConfig, RewardConfig
 from planning.models.base import Model, bind
-from planning.rawptr import address, i32p, i64p, store, u8p, u64p
-from planning.rng import randint, uniform
+from planning.rawptr import i32p, i64p, store, u8p, u64p
+from planning.rng import randint, state_address, uniform
 
 ROLLOUT_POLICIES = ("random", "unvisited")
 #: largest visibility bitset the model builds, bytes (beyond it: binary search in the CSR rows)
@@ -150,7 +150,7 @@ class ActiveSearch(Model):
 
         Returns (int64 (n_out,) particles, n_kept); only the first n_kept are meaningful.
         """
-        return _filter_targets(self.params, targets, int(pose), int(observation), int(n_out), int(max_tries), address(rng))
+        return _filter_targets(self.params, targets, int(pose), int(observation), int(n_out), int(max_tries), state_address(rng))
 
 
 @njit(cache=True)

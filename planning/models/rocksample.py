@@ -26,8 +26,8 @@ import numpy as np
 from numba import njit
 
 from planning.models.base import Model, bind
-from planning.rawptr import address, f64p, i64p, store, u8p
-from planning.rng import randint, uniform
+from planning.rawptr import f64p, i64p, store, u8p
+from planning.rng import randint, state_address, uniform
 
 NORTH, EAST, SOUTH, WEST, SAMPLE = 0, 1, 2, 3, 4
 OBS_NONE, OBS_GOOD, OBS_BAD = 0, 1, 2
@@ -119,7 +119,7 @@ class RockSample(Model):
 
     def initial_belief(self, n: int, rng: np.ndarray) -> np.ndarray:
         """`n` particles at the start with i.i.d. uniform rock values: the initial belief."""
-        return _uniform_particles(self.params, self.start[0], self.start[1], n, address(rng))
+        return _uniform_particles(self.params, self.start[0], self.start[1], n, state_address(rng))
 
     def commit(self, state: int, action: int, observation: int) -> None:
         """Record a real (action, observation) taken in `state` in the history statistics."""

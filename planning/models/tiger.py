@@ -16,8 +16,7 @@ import numpy as np
 from numba import njit
 
 from planning.models.base import Model, bind
-from planning.rawptr import address
-from planning.rng import randint, uniform
+from planning.rng import randint, state_address, uniform
 
 LISTEN, OPEN_LEFT, OPEN_RIGHT = 0, 1, 2
 HEAR_LEFT, HEAR_RIGHT = 0, 1
@@ -44,7 +43,7 @@ class Tiger(Model):
 
     def initial_belief(self, n: int, rng: np.ndarray) -> np.ndarray:
         """`n` particles, tiger left or right with probability 1/2 each."""
-        return _uniform_particles(n, address(rng))
+        return _uniform_particles(n, state_address(rng))
 
 
 @njit(cache=True, inline="always")

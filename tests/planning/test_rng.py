@@ -40,3 +40,11 @@ def test_sample_categorical_follows_the_weights():
 def test_sample_categorical_rejects_zero_weights():
     with pytest.raises(ValueError):
         sample_categorical(np.zeros(3), 2, make_rng(0))
+
+
+def test_compiled_code_only_takes_real_generators():
+    from planning.rng import state_address
+
+    for bad in (np.zeros(4, dtype=np.int64), np.zeros(3, dtype=np.uint64), np.random.default_rng(0)):
+        with pytest.raises(TypeError):
+            state_address(bad)
