@@ -13,6 +13,9 @@ Rule (the paper's "closest admissible pose that sees the target position, facing
    visibility cache is 2-D, so without this test the closest pose is often so near that an object
    on the floor or a low shelf lies below the image. The closest of those (ties: smaller heading
    error, then lower index) is the destination.
+   Before step 2, when the caller knows which poses really see the 3-D point (their depth frames
+   show it, `docking.view_check`), the closest facing, in-view one of those wins: the 2-D cache
+   cannot see low furniture hiding an object.
 3. Fallbacks, in order, when step 2 finds nothing: the same without the vertical test; the
    admissible seeing pose with the smallest heading error (ties: closer); else the closest
    admissible pose facing the target point; else the admissible pose with the smallest heading
@@ -53,6 +56,13 @@ class DestinationConfig:
     localised point (the object's nearest surface point) just in view: the closest such pose
     gives the largest box (on the tiny synthetic scene it lands in AVDB's destination set from
     every detecting frame; 2 degrees already loses some)."""
+    replan_min_shift_m: float = 0.3
+    """With replanning, a new localisation closer than this to the plan's target keeps the plan,
+    metres: views from successive poses localise the same object a few centimetres apart, and
+    re-picking the destination for each would make the agent oscillate between neighbours."""
+    view_check_radius_m: float = 2.5
+    """Poses within this distance of the target point are checked against their depth frames
+    (when the episode supplies a view check), metres."""
 
 
 @dataclass(frozen=True)
@@ -106,6 +116,7 @@ def choose_destination_detailed(
     grid_spec: GridSpec,
     config: DestinationConfig = DestinationConfig(),
     admissible: np.ndarray | None = None,
+    confirmed: np.ndarray | None = None,
 ) -> DestinationChoice:
     """`choose_destination` with the reason; see the module docstring for the rule.
 
@@ -114,6 +125,9 @@ def choose_destination_detailed(
             field-of-view test applies.
         admissible: optional bool (N,) mask of poses allowed as destination (e.g. those reachable
             from the current pose); all poses when None.
+        confirmed: optional bool (N,) mask of poses known to really see the point (e.g. from
+            their depth frames, `docking.view_check`); when given, the closest facing confirmed
+            pose wins before the 2-D rules apply.
     Raises:
         ValueError: no pose is admissible.
     """
@@ -151,7 +165,9 @@ def choose_destination_detailed(
 
     # Distances compared at millimetre resolution so float noise never beats the heading tie-break.
     dist_mm = np.rint(dist * 1000.0)
+    sure = np.zeros(n, dtype=bool) if confirmed is None else np.asarray(confirmed, dtype=bool)
     for rule, mask, keys in (
+        ("depth-confirmed", ok & sure & facing & in_view_v, (dist_mm, err, idx)),
         ("in-view", ok & seeing & facing & in_view_v, (dist_mm, err, idx)),
         ("sees-and-faces", ok & seeing & facing, (dist_mm, err, idx)),
         ("sees", ok & seeing, (err, dist_mm, idx)),

@@ -3,7 +3,8 @@
 Behaviour (issue 5):
 
 - ``replan=True`` (``pomp``): every detection on the way re-localises (the caller passes the new
-  point), re-picks the destination and re-plans the path from the current pose.
+  point); when the new point moved by `DestinationConfig.replan_min_shift_m` or more, the
+  destination is re-picked and the path re-planned from the current pose.
 - ``replan=False`` (``partial-pomp``): the first detection fixes the destination and the plan;
   later detections are ignored.
 - A step without a detection (or whose localisation failed, ``xyz=None``) keeps the current plan.
@@ -16,6 +17,7 @@ Destinations are restricted to poses reachable from the current pose, so a plan 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -68,6 +70,7 @@ class Docker:
         actions: tuple[str, ...] = POMP_ACTIONS,
         config: DestinationConfig = DestinationConfig(),
         move_graph: MoveGraph | None = None,
+        view_check: "Callable[[np.ndarray, np.ndarray], np.ndarray] | None" = None,
     ) -> None:
         self.pose_graph = pose_graph
         self.visibility = visibility
@@ -80,6 +83,8 @@ class Docker:
         #: Every plan made, in order (the first is partial-pomp's only one).
         self.history: list[Plan] = []
         self._cursor = 0
+        #: Optional (xyz, candidate poses) → bool mask of candidates that really see xyz.
+        self.view_check = view_check
 
     @property
     def destination(self) -> int | None:
@@ -125,7 +130,10 @@ class Docker:
         """
         if xyz is None or (self.plan is not None and not self.replan):
             return self.plan
-        return self._make_plan(np.asarray(xyz, dtype=np.float64), int(pose))
+        xyz = np.asarray(xyz, dtype=np.float64)
+        if self.plan is not None and np.linalg.norm(xyz - self.plan.target_xyz) < self.config.replan_min_shift_m:
+            return self.plan
+        return self._make_plan(xyz, int(pose))
 
     def next_action(self, pose: int) -> int | None:
         """Action index to take at `pose`, or None when `pose` is the destination."""
@@ -155,7 +163,16 @@ class Docker:
 
     def _make_plan(self, xyz: np.ndarray, pose: int) -> Plan:
         reachable = self.moves.reachable_from(pose)
-        choice = choose_destination_detailed(xyz, self.pose_graph, self.visibility, self.grid_spec, self.config, admissible=reachable)
+        confirmed = None
+        if self.view_check is not None:
+            # Only poses near the point are worth a look at their frames.
+            dist = np.hypot(*(self.pose_graph.position_xy_m - xyz[None, :2]).T)
+            near = np.flatnonzero(reachable & (dist <= self.config.view_check_radius_m))
+            confirmed = np.zeros(self.pose_graph.n_poses, dtype=bool)
+            confirmed[near[self.view_check(xyz, near)]] = True
+        choice = choose_destination_detailed(
+            xyz, self.pose_graph, self.visibility, self.grid_spec, self.config, admissible=reachable, confirmed=confirmed
+        )
         steps = self.moves.path(pose, choice.pose)
         assert steps is not None  # the destination was chosen among reachable poses
         self.plan = Plan(xyz, choice.pose, pose, tuple(steps), choice)

@@ -1,0 +1,73 @@
+"""pomp-run: one active-search episode over a map bundle, written to a run directory."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+import numpy as np
+
+from mapping.errors import PompError
+from pipelines.episode_spec import METHODS, EpisodeSpec
+from pipelines.errors import one_line_errors
+
+
+def default_start(bundle_dir: str, target: str, seed: int) -> str:
+    """A seeded start image: one of AVDB's initial positions for the target when the scene has
+    them, else an image whose frame does not show the target."""
+    from pipelines.episode import _bundle, _scene
+    from pipelines.detectors import resolve_target
+
+    bundle = _bundle(str(Path(bundle_dir).resolve()))
+    scene = _scene(str(Path(bundle.scene_dir).resolve()))
+    ids = resolve_target(target, scene)
+    rng = np.random.default_rng(seed)
+    initial = scene.root / "AVDB" / "initial_positions.json"
+    if initial.is_file():
+        data = json.loads(initial.read_text())
+        names = sorted({n for name in data if scene.instance_ids.get(name) in ids for n in data[name]})
+        if names:
+            return names[int(rng.integers(len(names)))]
+    names = [im.name for im in scene.images if not any(b.instance_id in ids for b in im.boxes)]
+    if not names:
+        raise PompError(f"{scene.root}: every image shows {target!r}; pass --start")
+    return names[int(rng.integers(len(names)))]
+
+
+@click.command(help="Search a scene for TARGET with POMCP over BUNDLE, then dock in front of it.")
+@click.argument("bundle", type=click.Path(path_type=Path))
+@click.option("--target", required=True, help="AVD instance name, or an EAT equivalence-group name.")
+@click.option("--start", "start_image", help="Start image name. Default: a seeded AVDB initial position.")
+@click.option("--method", type=click.Choice(METHODS), default="pomp", show_default=True)
+@click.option("--detector", default="gt", show_default=True, help="gt | noisy:miss=R,fp=Q,seed=S | file:PATH | torchscript:PATH")
+@click.option("--max-steps", type=int, default=100, show_default=True, help="Move budget.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Planner config override (repeatable).")
+@click.option("-o", "--out", "run_dir", type=click.Path(path_type=Path), help="Run directory. Default: runs/<scene>-<target>-<method>-s<seed>.")
+@click.option("--no-rrd", is_flag=True, help="Do not write run.rrd.")
+@one_line_errors
+def command(bundle, target, start_image, method, detector, max_steps, seed, overrides, run_dir, no_rrd) -> None:
+    from mapping.bundle import load_bundle
+    from pipelines.episode import run_episode
+
+    if max_steps < 1:
+        raise click.BadParameter("must be at least 1", param_hint="--max-steps")
+    loaded = load_bundle(bundle)
+    start_image = start_image or default_start(str(bundle), target, seed)
+    try:
+        loaded.pose_graph.index_of(start_image)
+    except KeyError:
+        raise PompError(f"{bundle}: start image {start_image!r} is not a pose of this bundle") from None
+    spec = EpisodeSpec(str(Path(bundle).resolve()), target, start_image, method, detector, max_steps, seed, tuple(overrides))
+    scene_name = loaded.manifest.get("scene", Path(bundle).name)
+    run_dir = run_dir or Path("runs") / f"{scene_name}-{target}-{method}-s{seed}"
+    result = run_episode(spec, run_dir, rrd=not no_rrd)
+    verdict = "success" if result.success else "failure"
+    click.echo(
+        f"{verdict}: {result.path_length} moves (shortest {result.shortest_path_length}, spl {result.spl_ratio:.2f}), "
+        f"detected at step {result.detected_at_step}, {result.planning_seconds_per_step * 1000:.1f} ms planning/step"
+    )
+    click.echo(f"run directory: {run_dir}")
+    if not no_rrd:
+        click.echo(f"recording: {run_dir / 'run.rrd'}")
