@@ -22,3 +22,16 @@ def tiny_scene(tmp_path_factory: pytest.TempPathFactory):
     out = tmp_path_factory.mktemp("synthetic") / "tiny_scene"
     make_scene(out, **TINY_SCENE_ARGS)
     return out
+
+
+# --- map bundles (pipelines.build_map) ----------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tiny_scene, tmp_path_factory: pytest.TempPathFactory):
+    """Path of the rgbd map bundle of `tiny_scene` (default build config, no build.rrd). Read-only."""
+    from pipelines.build_map import build_map
+
+    out = tmp_path_factory.mktemp("bundles") / "tiny_bundle"
+    build_map(tiny_scene, out, rrd=False)
+    return out
