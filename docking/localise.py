@@ -190,3 +190,47 @@ def _may_enter(px: float, py: float, dx: float, dy: float, t: float, spec) -> bo
     if (x < x0 and dx <= 0) or (x > x1 and dx >= 0) or (y < y0 and dy <= 0) or (y > y1 and dy >= 0):
         return False
     return True
+
+
+def triangulate_bearings(
+    origins_m: np.ndarray,
+    directions: np.ndarray,
+    min_spread_rad: float = math.radians(10.0),
+    max_range_m: float = DEFAULT_BEARING_RANGE_M,
+) -> np.ndarray | None:
+    """World (3,) point nearest (least squares, in the x-y plane) to several bearing rays.
+
+    Frames without depth give only a bearing per detection; detections of the same object from
+    several poses pin it down where their rays cross. The 2-D point minimises the sum of squared
+    perpendicular distances to the rays' horizontal lines; its z is the mean height of the rays
+    above it.
+
+    Args:
+        origins_m: (M, 3) camera centres, world metres.
+        directions: (M, 3) ray directions (any length), world.
+        min_spread_rad: rays whose horizontal directions span less than this angle are nearly
+            parallel and give no usable crossing: None.
+        max_range_m: a crossing farther than this from any camera, or behind one, gives None.
+    """
+    o = np.asarray(origins_m, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    if len(o) < 2:
+        return None
+    horiz = np.hypot(d[:, 0], d[:, 1])
+    if np.any(horiz < 1e-9):
+        return None
+    u = d[:, :2] / horiz[:, None]
+    angles = np.arctan2(u[:, 1], u[:, 0])
+    spread = np.abs(np.angle(np.exp(1j * (angles[:, None] - angles[None, :])))).max()
+    if spread < min_spread_rad:
+        return None
+    # Sum over rays of the projector onto each line's normal: A x = b.
+    P = np.eye(2)[None] - u[:, :, None] * u[:, None, :]
+    A = P.sum(axis=0)
+    b = np.einsum("mij,mj->i", P, o[:, :2])
+    xy = np.linalg.solve(A, b)
+    t = np.einsum("mi,mi->m", xy[None] - o[:, :2], u)
+    if np.any(t <= 0) or np.any(t > max_range_m):
+        return None
+    z = float(np.mean(o[:, 2] + d[:, 2] / horiz * t))
+    return np.array([xy[0], xy[1], z])

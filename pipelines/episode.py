@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from docking.docker import Docker
-from docking.localise import localise_from_bearing, localise_from_depth
+from docking.localise import bearing_ray_world, localise_from_bearing, localise_from_depth, triangulate_bearings
 from docking.path import MoveGraph
 from docking.view_check import depth_confirms_view
 from mapping.avd import AvdScene, load_scene
@@ -91,8 +91,10 @@ class Episode:
     destinations: tuple[str, ...] = ()
 
 
-def _localise(scene: AvdScene, bundle: MapBundle, image: str, detection: Detection) -> np.ndarray | None:
-    """World xyz of the detected target: from depth when the frame has it, else by bearing."""
+def _localise(scene: AvdScene, bundle: MapBundle, image: str, detection: Detection, rays: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
+    """World xyz of the detected target: from depth when the frame has it; else where this and
+    earlier detections' bearings cross (`rays` collects them), else by casting the bearing
+    through the grid."""
     im = scene.image(image)
     if scene.has_depth and scene.depth_path(image).is_file():
         try:
@@ -103,7 +105,12 @@ def _localise(scene: AvdScene, bundle: MapBundle, image: str, detection: Detecti
             xyz = localise_from_depth(depth, detection.box, scene.intrinsics, im.T_world_cam)
             if xyz is not None:
                 return xyz
-    return localise_from_bearing(detection.box, scene.intrinsics, im.T_world_cam, bundle.grid)
+    rays.append((im.T_world_cam[:3, 3].copy(), bearing_ray_world(detection.box, scene.intrinsics, im.T_world_cam)))
+    origins, directions = (np.array(v) for v in zip(*rays))
+    crossing = triangulate_bearings(origins, directions, max_range_m=bundle.visibility_range_m[1])
+    if crossing is not None:
+        return crossing
+    return localise_from_bearing(detection.box, scene.intrinsics, im.T_world_cam, bundle.grid, max_range_m=bundle.visibility_range_m[1])
 
 
 def _depth_view_check(scene: AvdScene, bundle: MapBundle):
@@ -164,6 +171,7 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
             seen[image] = detector.detect(image, target_ids)
         return seen[image]
 
+    rays: list[tuple[np.ndarray, np.ndarray]] = []  # bearings of detections, for frames without depth
     pose = start
     trail = [start]
     records: list[StepRecord] = []
@@ -182,7 +190,7 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
                 detected_at = step
             if planner is not None and (not docking or spec.method == "pomp"):
                 best = max(detections, key=lambda d: d.score)
-                estimate = _localise(scene, bundle, image, best)
+                estimate = _localise(scene, bundle, image, best, rays)
                 if estimate is not None:
                     docker.on_detection(estimate, pose)
                     docking = True

@@ -113,3 +113,16 @@ def test_tiny_synthetic_scene_localisation_accuracy(tiny_scene):
                 # The closest surface point lies within the object's half-extent of its centre.
                 errors.append(float(np.linalg.norm(p[:2] - centre[:2])))
     assert errors and max(errors) < 0.3, errors
+
+
+def test_triangulate_bearings_crossing_rays():
+    from docking.localise import triangulate_bearings
+
+    target = np.array([2.0, 1.0, 0.5])
+    origins = np.array([[0.0, 0.0, 1.0], [0.0, 2.0, 1.0], [1.0, -1.0, 1.0]])
+    got = triangulate_bearings(origins, target[None] - origins)
+    np.testing.assert_allclose(got, target, atol=1e-9)
+    # nearly parallel rays, a single ray, or a point behind a camera give nothing
+    assert triangulate_bearings(origins[:2], np.array([[1.0, 0.0, 0.0], [1.0, 0.01, 0.0]])) is None
+    assert triangulate_bearings(origins[:1], (target - origins[0])[None]) is None
+    assert triangulate_bearings(origins[:2], np.array([[-1.0, -1.0, 0.0], [-1.0, 1.0, 0.0]])) is None
