@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
-from numba.core.errors import NumbaIRAssumptionWarning
 
 from mapping.posegraph import ACTION_NAMES, BLOCKED, PoseGraph
 from mapping.visibility import VisibilityCache
-
-
-@pytest.fixture(autouse=True)
-def _quiet_numba_ssa_check():
-    # numba's pedantic SSA check on the inlined model methods (see planning.models.base);
-    # pytest resets warning filters per test, so the package's own filter does not apply here.
-    warnings.filterwarnings("ignore", category=NumbaIRAssumptionWarning, message=r"variable '_register__locals__")
-    yield
 
 
 def line_graph(n: int) -> PoseGraph:
