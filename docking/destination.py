@@ -187,6 +187,7 @@ def choose_destination(
     grid_spec: GridSpec,
     config: DestinationConfig = DestinationConfig(),
     admissible: np.ndarray | None = None,
+    confirmed: np.ndarray | None = None,
 ) -> int:
     """Destination pose index for a target at world `target_xy` (see the module docstring)."""
-    return choose_destination_detailed(target_xy, pose_graph, visibility, grid_spec, config, admissible).pose
+    return choose_destination_detailed(target_xy, pose_graph, visibility, grid_spec, config, admissible, confirmed).pose

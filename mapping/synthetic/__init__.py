@@ -37,7 +37,7 @@ from mapping.synthetic.truth import DEFAULT_BAND_M, load_scene_json, true_grid
 
 if TYPE_CHECKING:
     from mapping.synthetic.lattice import Viewpoints
-    from mapping.synthetic.render import Intrinsics
+    from mapping.avd import CameraIntrinsics
 
 __all__ = ["PRESET_NAMES", "SceneOptions", "ScenePlan", "SceneSummary", "make_scene", "plan_scene", "true_grid", "load_scene_json", "DEFAULT_BAND_M"]
 
@@ -130,7 +130,7 @@ class ScenePlan:
 
     layout: Layout
     views: "Viewpoints"
-    intrinsics: "Intrinsics"
+    intrinsics: "CameraIntrinsics"
     names: list[str]
     poses: np.ndarray
     no_colmap: np.ndarray

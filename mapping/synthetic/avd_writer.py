@@ -28,7 +28,7 @@ import scipy.io
 from scipy.spatial.transform import Rotation
 
 from mapping.posegraph import ACTION_NAMES
-from mapping.synthetic.render import Intrinsics
+from mapping.avd import CameraIntrinsics
 
 R_AVD_FROM_INTERNAL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 #: AVD's Kinect-1 colour intrinsics at 1920x1080 (fx, fy, cx, cy).
@@ -56,12 +56,12 @@ def depth_name(name: str) -> str:
     return name[:13] + "03.png"
 
 
-def scaled_intrinsics(width: int, height: int) -> Intrinsics:
+def scaled_intrinsics(width: int, height: int) -> CameraIntrinsics:
     """AVD's Kinect intrinsics for a `width` x `height` image, with pixel centres kept aligned
     (``c' = (c + 0.5) * s - 0.5``: OpenCV centres pixel u at u)."""
     fx, fy, cx, cy = AVD_KINECT_1080P
     sx, sy = width / 1920.0, height / 1080.0
-    return Intrinsics(int(width), int(height), fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
+    return CameraIntrinsics(int(width), int(height), fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
 
 
 def avd_pose(T_world_cam: np.ndarray, scale_mm_per_unit: float) -> dict[str, np.ndarray]:
@@ -125,7 +125,7 @@ def write_annotations(path: Path, names: Sequence[str], boxes: Sequence[list[lis
     path.write_text(json.dumps(data))
 
 
-def write_cameras_txt(path: Path, k: Intrinsics) -> None:
+def write_cameras_txt(path: Path, k: CameraIntrinsics) -> None:
     """COLMAP ``cameras.txt`` with one PINHOLE camera."""
     path.write_text(
         "# Camera list with one line of data per camera:\n"

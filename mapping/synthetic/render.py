@@ -17,24 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from mapping.avd import CameraIntrinsics
 from mapping.synthetic.geometry import solid_mesh
 from mapping.synthetic.layout import Layout
 
 #: Light direction (towards the light), world frame.
 _LIGHT = np.array([0.35, 0.55, 0.76]) / np.linalg.norm([0.35, 0.55, 0.76])
 _AMBIENT = 0.4
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics, pixels, OpenCV convention."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
 
 
 @dataclass(frozen=True)
@@ -68,7 +57,7 @@ def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, salt: int) -> np.nda
 class SceneRenderer:
     """A RaycastingScene of a layout's solids, with one geometry per solid."""
 
-    def __init__(self, layout: Layout, intrinsics: Intrinsics, texture_seed: int = 0) -> None:
+    def __init__(self, layout: Layout, intrinsics: CameraIntrinsics, texture_seed: int = 0) -> None:
         self.layout = layout
         self.intrinsics = intrinsics
         self.texture_seed = int(texture_seed)
