@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 OUT=${POMP_DEMO_DIR:-out/demo}
 SCENE="$OUT/Home_901_1"
 BUNDLE="$OUT/Home_901_1_bundle"
-EPISODES=${POMP_DEMO_EPISODES:-6}
+EPISODES=${POMP_DEMO_EPISODES:-12}
 BIN=.venv/bin
 mkdir -p "$OUT"
 
