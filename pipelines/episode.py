@@ -200,10 +200,20 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
         log.frame(scene.rgb_path(image), [d.box_xyxy for d in detections], [spec.target] * len(detections))
 
         action, value, sims, seconds, entropy = None, None, 0, 0.0, None
+        phase = "random" if planner is None else ("dock" if docking else "search")
+
+        def record(action_name: str | None) -> None:
+            records.append(
+                StepRecord(step, image, phase, action_name, observation, [list(d.row()) for d in detections],
+                           entropy if entropy is not None or planner is None else planner.belief_entropy(), seconds, sims, value,
+                           None if estimate is None else [float(v) for v in estimate],
+                           docker.destination_image if docking else None)
+            )
+
         at_end = step == spec.max_steps
         if spec.method == "random":
             if pose in destination_poses or at_end:
-                records.append(StepRecord(step, image, "random", None, observation, [list(d.row()) for d in detections], None, 0.0, 0, None))
+                record(None)
                 break
             feasible = moves.feasible_actions(pose)
             action = int(feasible[rng.integers(len(feasible))]) if len(feasible) else 0
@@ -211,31 +221,24 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
             action = docker.next_action(pose)
             log.docking(docker.target_xy_m, docker.destination_xy_m, docker.path_xy_m(pose))
             if action is None or at_end:
-                records.append(
-                    StepRecord(step, image, "dock", None, observation, [list(d.row()) for d in detections], planner.belief_entropy(), 0.0, 0, None,
-                               None if estimate is None else [float(v) for v in estimate], docker.destination_image)
-                )
+                record(None)
                 break
         else:
             if at_end:
-                records.append(StepRecord(step, image, "search", None, observation, [list(d.row()) for d in detections], planner.belief_entropy(), 0.0, 0, None))
+                record(None)
                 break
             action, stats = planner.plan()
             value, sims, seconds = float(stats.value), int(stats.simulations), float(stats.seconds)
             planning_seconds.append(seconds)
             entropy = planner.belief_entropy()
             log.belief(planner.belief())
-        log.scalars(entropy, seconds if not docking and planner is not None else None, value)
+        log.scalars(entropy, seconds if phase == "search" else None, value)
 
         next_pose = int(transitions[pose, action])
-        if planner is not None and not docking:
+        if phase == "search":
             # The observation of the *next* pose drives the belief update, as in POMCP.
             planner.update(action, next_pose, int(bool(detect(graph.image_names[next_pose]))))
-        records.append(
-            StepRecord(step, image, "dock" if docking else ("random" if planner is None else "search"), actions[action], observation,
-                       [list(d.row()) for d in detections], entropy, seconds, sims, value,
-                       None if estimate is None else [float(v) for v in estimate], docker.destination_image if docking else None)
-        )
+        record(actions[action])
         pose = next_pose
         trail.append(pose)
 

@@ -12,6 +12,7 @@ all on the ``step`` timeline.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,10 @@ class RunLogger:
 
     def __init__(self, path: Path, grid: LabelledGrid, candidate_cells: np.ndarray, recording_id: str) -> None:
         self.rec = rr.RecordingStream("pomp-run", recording_id=recording_id)
-        self.rec.save(str(path))
+        # Written beside the target and renamed on close, so an interrupted run leaves no run.rrd.
+        self.path = Path(path)
+        self._partial = self.path.with_name(f".{self.path.name}.partial")
+        self.rec.save(str(self._partial))
         self.grid = grid
         rows, cols = grid.spec.shape
         rc = grid.spec.unflatten(candidate_cells)
@@ -100,6 +104,7 @@ class RunLogger:
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
+        os.replace(self._partial, self.path)
 
 
 class NullRunLogger:
