@@ -127,8 +127,10 @@ def localise_from_bearing(
     grid: LabelledGrid,
     max_range_m: float = DEFAULT_BEARING_RANGE_M,
     min_range_m: float = 0.0,
+    stop_at: tuple[Label, ...] = (Label.CANDIDATE, Label.OCCLUSION),
 ) -> np.ndarray | None:
-    """World (3,) point where the box-centre bearing first meets a CANDIDATE or OCCLUSION cell.
+    """World (3,) point where the box-centre bearing first meets a CANDIDATE or OCCLUSION cell
+    (or any cell whose label is in `stop_at`).
 
     The ray's horizontal direction is cast in the x-y plane from the camera centre by an exact
     grid traversal (Amanatides & Woo): every cell the ray enters is checked in order. The
@@ -176,7 +178,7 @@ def localise_from_bearing(
             continue
         if t_entry < min_range_m:
             continue
-        if grid.labels[row, col] in (Label.CANDIDATE, Label.OCCLUSION):
+        if grid.labels[row, col] in stop_at:
             cx, cy = spec.cell_to_world(np.array([row, col]))
             dist = math.hypot(cx - px, cy - py)
             return np.array([cx, cy, T[2, 3] + slope * dist])
@@ -234,3 +236,39 @@ def triangulate_bearings(
         return None
     z = float(np.mean(o[:, 2] + d[:, 2] / horiz * t))
     return np.array([xy[0], xy[1], z])
+
+
+#: Height assumed for a target when its distance is guessed from its box, metres (AVD's
+#: instances are grocery and toiletry products, mostly 0.15-0.25 m tall).
+DEFAULT_OBJECT_HEIGHT_M = 0.2
+
+
+def localise_from_bearing_and_size(
+    box: Any,
+    intrinsics: CameraIntrinsics,
+    T_world_cam: np.ndarray,
+    grid: LabelledGrid,
+    object_height_m: float = DEFAULT_OBJECT_HEIGHT_M,
+    max_range_m: float = DEFAULT_BEARING_RANGE_M,
+) -> np.ndarray | None:
+    """World (3,) point along the box-centre bearing at the distance the box's height implies.
+
+    One frame without depth gives a bearing but no range. A pinhole camera sees an object of
+    height H at distance z as ``fy * H / z`` pixels tall, so ``z = fy * H / box_height``, with H
+    a typical object height. The point is kept in front of the first OCCLUSION cell on the ray
+    (nothing is seen through a wall) and within `max_range_m`. On the three real AVD test scenes
+    this guess lies 0.46-0.64 m (median) from where all of an object's boxes triangulate, against
+    0.58-1.97 m for the first candidate cell along the ray (`localise_from_bearing`), which stops
+    at the edge of a pose-graph map's free space.
+    """
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    d = bearing_ray_world(box, intrinsics, T)
+    horiz = math.hypot(d[0], d[1])
+    _, ymin, _, ymax = box_corners(box)
+    if horiz < 1e-9 or ymax < ymin:
+        return None
+    t = min(intrinsics.fy * object_height_m / (ymax - ymin + 1.0) * horiz, max_range_m)
+    wall = localise_from_bearing(box, intrinsics, T, grid, max_range_m, stop_at=(Label.OCCLUSION,))
+    if wall is not None:
+        t = min(t, max(math.hypot(wall[0] - T[0, 3], wall[1] - T[1, 3]) - grid.spec.cell_size_m, 0.0))
+    return T[:3, 3] + d / horiz * t

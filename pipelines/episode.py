@@ -29,14 +29,14 @@ from typing import Any
 import numpy as np
 
 from docking.docker import Docker
-from docking.localise import bearing_ray_world, localise_from_bearing, localise_from_depth, triangulate_bearings
+from docking.localise import bearing_ray_world, localise_from_bearing_and_size, localise_from_depth, triangulate_bearings
 from docking.path import MoveGraph
 from docking.view_check import depth_confirms_view
 from mapping.avd import AvdScene, load_scene
 from mapping.bundle import MapBundle, load_bundle
 from mapping.config import load_config
 from mapping.errors import DataError
-from pipelines.destinations import destination_images, shortest_path_length
+from pipelines.destinations import DestinationRuleConfig, destination_images, shortest_path_length
 from pipelines.detectors import Detection, parse_detector, resolve_target
 from pipelines.episode_spec import EpisodeResult, EpisodeSpec
 from pipelines.metrics import compute_metrics
@@ -60,8 +60,9 @@ def _detector(spec: str, scene_dir: str):
 
 
 @lru_cache(maxsize=64)
-def _destinations(scene_dir: str, target_ids: frozenset[int]) -> tuple[str, ...]:
-    return tuple(destination_images(_scene(scene_dir), target_ids))
+def _destinations(scene_dir: str, target_ids: frozenset[int], overrides: tuple[str, ...] = ()) -> tuple[str, ...]:
+    rule = load_config(DestinationRuleConfig, None, list(overrides))
+    return tuple(destination_images(_scene(scene_dir), target_ids, rule))
 
 
 @dataclass
@@ -93,8 +94,8 @@ class Episode:
 
 def _localise(scene: AvdScene, bundle: MapBundle, image: str, detection: Detection, rays: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
     """World xyz of the detected target: from depth when the frame has it; else where this and
-    earlier detections' bearings cross (`rays` collects them), else by casting the bearing
-    through the grid."""
+    earlier detections' bearings cross (`rays` collects them), else along the bearing at the
+    distance the box's height implies."""
     im = scene.image(image)
     if scene.has_depth and scene.depth_path(image).is_file():
         try:
@@ -110,7 +111,7 @@ def _localise(scene: AvdScene, bundle: MapBundle, image: str, detection: Detecti
     crossing = triangulate_bearings(origins, directions, max_range_m=bundle.visibility_range_m[1])
     if crossing is not None:
         return crossing
-    return localise_from_bearing(detection.box, scene.intrinsics, im.T_world_cam, bundle.grid, max_range_m=bundle.visibility_range_m[1])
+    return localise_from_bearing_and_size(detection.box, scene.intrinsics, im.T_world_cam, bundle.grid, max_range_m=bundle.visibility_range_m[1])
 
 
 def _depth_view_check(scene: AvdScene, bundle: MapBundle):
@@ -150,7 +151,7 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
     target_ids = resolve_target(spec.target, scene)
     detector = _detector(spec.detector, scene_dir)
     start = graph.index_of(spec.start_image)
-    destinations = _destinations(scene_dir, target_ids)
+    destinations = _destinations(scene_dir, target_ids, tuple(spec.destination_overrides))
     destination_poses = {graph.index_of(n) for n in destinations}
     shortest = shortest_path_length(graph, start, destinations)
 
@@ -284,7 +285,7 @@ def run_episode(spec: EpisodeSpec, run_dir: Path | None = None, rrd: bool = Fals
         r = episode.result
         _atomic_write_json(
             run_dir / "episode.json",
-            {"spec": r.row() | {"planner_overrides": list(spec.planner_overrides)}, "destinations": list(episode.destinations),
+            {"spec": r.row() | {"planner_overrides": list(spec.planner_overrides), "destination_overrides": list(spec.destination_overrides)}, "destinations": list(episode.destinations),
              "steps": [_clean(s.__dict__) for s in episode.steps]},
         )
         _atomic_write_json(

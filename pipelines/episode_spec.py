@@ -25,6 +25,8 @@ class EpisodeSpec:
         max_steps: move budget (moves, not poses).
         seed: seed of every random draw in the episode (planner, random walk).
         planner_overrides: ``dotted.key=value`` overrides of the planner config.
+        destination_overrides: ``key=value`` overrides of the destination rule
+            (`pipelines.destinations.DestinationRuleConfig`), for scenes without AVDB/ files.
     """
 
     bundle_dir: str
@@ -35,6 +37,7 @@ class EpisodeSpec:
     max_steps: int = 100
     seed: int = 0
     planner_overrides: tuple[str, ...] = field(default_factory=tuple)
+    destination_overrides: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

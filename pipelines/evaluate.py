@@ -56,6 +56,9 @@ class EvalConfig:
     """Missing-detection or false-positive ratios of ``--sweep`` (the paper's Figure 4)."""
     planner_overrides: tuple[str, ...] = ()
     """``dotted.key=value`` overrides of the planner config, passed to every episode."""
+    destination_overrides: tuple[str, ...] = ()
+    """``key=value`` overrides of the destination rule for scenes without AVDB/ files
+    (`pipelines.destinations.DestinationRuleConfig`, e.g. ``max_centre_offset=0.5``)."""
     chunk_size: int = 0
     """Episodes per task sent to a worker; 0 picks about four tasks per worker (at most 8 each)."""
 
@@ -132,7 +135,8 @@ def plan_episodes(
         for ratio in ratios:
             det = detector if ratio is None else sweep_detector(sweep or "", ratio, ep_seed)
             for m in methods:
-                spec = EpisodeSpec(info.bundle_dir, t.target, t.start_image, m, det, max_steps, ep_seed, tuple(config.planner_overrides))
+                spec = EpisodeSpec(info.bundle_dir, t.target, t.start_image, m, det, max_steps, ep_seed, tuple(config.planner_overrides),
+                                   tuple(config.destination_overrides))
                 plan.append(PlannedEpisode(spec, info.scene, info.difficulty, ratio))
     return sorted(plan, key=PlannedEpisode.sort_key)
 

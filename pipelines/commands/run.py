@@ -44,10 +44,12 @@ def default_start(bundle_dir: str, target: str, seed: int) -> str:
 @click.option("--max-steps", type=int, default=100, show_default=True, help="Move budget.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Planner config override (repeatable).")
+@click.option("--destination-rule", "destination_overrides", multiple=True, metavar="KEY=VALUE",
+              help="Destination-rule override for scenes without AVDB/ files, e.g. max_centre_offset=0.5 (repeatable).")
 @click.option("-o", "--out", "run_dir", type=click.Path(path_type=Path), help="Run directory. Default: runs/<scene>-<target>-<method>-s<seed>.")
 @click.option("--no-rrd", is_flag=True, help="Do not write run.rrd.")
 @one_line_errors
-def command(bundle, target, start_image, method, detector, max_steps, seed, overrides, run_dir, no_rrd) -> None:
+def command(bundle, target, start_image, method, detector, max_steps, seed, overrides, destination_overrides, run_dir, no_rrd) -> None:
     from mapping.bundle import load_bundle
     from pipelines.episode import run_episode
 
@@ -59,7 +61,7 @@ def command(bundle, target, start_image, method, detector, max_steps, seed, over
         loaded.pose_graph.index_of(start_image)
     except KeyError:
         raise PompError(f"{bundle}: start image {start_image!r} is not a pose of this bundle") from None
-    spec = EpisodeSpec(str(Path(bundle).resolve()), target, start_image, method, detector, max_steps, seed, tuple(overrides))
+    spec = EpisodeSpec(str(Path(bundle).resolve()), target, start_image, method, detector, max_steps, seed, tuple(overrides), tuple(destination_overrides))
     scene_name = loaded.manifest.get("scene", Path(bundle).name)
     run_dir = run_dir or Path("runs") / f"{scene_name}-{target}-{method}-s{seed}"
     result = run_episode(spec, run_dir, rrd=not no_rrd)

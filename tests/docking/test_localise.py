@@ -126,3 +126,20 @@ def test_triangulate_bearings_crossing_rays():
     assert triangulate_bearings(origins[:2], np.array([[1.0, 0.0, 0.0], [1.0, 0.01, 0.0]])) is None
     assert triangulate_bearings(origins[:1], (target - origins[0])[None]) is None
     assert triangulate_bearings(origins[:2], np.array([[-1.0, -1.0, 0.0], [-1.0, 1.0, 0.0]])) is None
+
+
+def test_bearing_and_size_range_and_wall_cap():
+    """A 0.2 m object 100 px tall at fy 1000 is 2 m away, unless a wall stands nearer on the ray."""
+    from docking.localise import localise_from_bearing_and_size
+
+    K = CameraIntrinsics(640, 480, 1000.0, 1000.0, 319.5, 239.5)
+    T = T_world_cam(0.0, 0.0, 0.0, 0.0)  # camera at the origin looking along +x, level
+    box = (309, 189, 330, 288)  # 100 px tall, centred
+    spec = GridSpec((-1.0, -1.0), 0.1, (20, 60))
+    free = LabelledGrid(spec, np.full(spec.shape, np.uint8(Label.CANDIDATE)))
+    p = localise_from_bearing_and_size(box, K, T, free)
+    assert p[0] == pytest.approx(2.0, abs=0.02) and abs(p[1]) < 0.02
+    walled = free.labels.copy()
+    walled[:, 20] = Label.OCCLUSION  # a wall at x in [1.0, 1.1)
+    q = localise_from_bearing_and_size(box, K, T, LabelledGrid(spec, walled))
+    assert 0.8 <= q[0] < 1.0
