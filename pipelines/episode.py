@@ -266,7 +266,8 @@ def _atomic_write_json(path: Path, data: Any) -> None:
 
 
 def run_episode(spec: EpisodeSpec, run_dir: Path | None = None, rrd: bool = False) -> EpisodeResult:
-    """Run one episode; with `run_dir`, write episode.json, metrics.json (and run.rrd if `rrd`)."""
+    """Run one episode; with `run_dir`, write episode.json, metrics.json, trajectory.png (and
+    run.rrd if `rrd`)."""
     logger = None
     if run_dir is not None:
         run_dir = Path(run_dir)
@@ -282,7 +283,18 @@ def run_episode(spec: EpisodeSpec, run_dir: Path | None = None, rrd: bool = Fals
         if logger is not None:
             logger.close()
     if run_dir is not None:
+        from pipelines.plot_run import plot_episode
+
         r = episode.result
+        bundle = _bundle(str(Path(spec.bundle_dir).resolve()))
+        graph = bundle.pose_graph
+        estimates = [st.target_estimate_xyz_m for st in episode.steps if st.target_estimate_xyz_m is not None]
+        verdict = "success" if r.success else "failure"
+        plot_episode(
+            run_dir / "trajectory.png", bundle, [graph.index_of(st.pose) for st in episode.steps],
+            [graph.index_of(n) for n in episode.destinations], np.asarray(estimates[-1]) if estimates else None,
+            f"{bundle.scene_name}: {spec.method} searching {spec.target} — {verdict}, {r.path_length} moves (shortest {r.shortest_path_length})",
+        )
         _atomic_write_json(
             run_dir / "episode.json",
             {"spec": r.row() | {"planner_overrides": list(spec.planner_overrides), "destination_overrides": list(spec.destination_overrides)}, "destinations": list(episode.destinations),

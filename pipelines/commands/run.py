@@ -70,6 +70,6 @@ def command(bundle, target, start_image, method, detector, max_steps, seed, over
         f"{verdict}: {result.path_length} moves (shortest {result.shortest_path_length}, spl {result.spl_ratio:.2f}), "
         f"detected at step {result.detected_at_step}, {result.planning_seconds_per_step * 1000:.1f} ms planning/step"
     )
-    click.echo(f"run directory: {run_dir}")
+    click.echo(f"run directory: {run_dir} (episode.json, metrics.json, trajectory.png)")
     if not no_rrd:
         click.echo(f"recording: {run_dir / 'run.rrd'}")

@@ -76,6 +76,7 @@ def test_cli_prints_and_writes(tiny_scene, tiny_bundle, tmp_path):
     assert res.exit_code == 0, res.output
     assert "run directory:" in res.output
     assert (tmp_path / "r" / "metrics.json").is_file() and not (tmp_path / "r" / "run.rrd").exists()
+    assert (tmp_path / "r" / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize(

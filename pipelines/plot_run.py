@@ -1,0 +1,49 @@
+"""A picture of one episode for people: the grid, the agent's trail, the target estimate and the
+destination (``trajectory.png`` in the run directory). The same data is in run.rrd over time."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mapping.bundle import MapBundle
+from pipelines.rerun_run import grid_rgb
+
+
+def plot_episode(path: Path, bundle: MapBundle, trail_poses: list[int], destinations: list[int],
+                 target_xy_m: np.ndarray | None, title: str) -> None:
+    """Write a PNG of the north-up grid with the trail (start ○, end ■), the target's
+    destinations (◆) and the docking estimate (★). Written beside `path` and renamed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = bundle.grid.spec
+    (ox, oy), s, (rows, cols) = spec.origin_xy_m, spec.cell_size_m, spec.shape
+    extent = (ox, ox + cols * s, oy, oy + rows * s)
+    g = bundle.pose_graph
+    fig, ax = plt.subplots(figsize=(7, 7 * rows / max(cols, 1) + 0.6))
+    ax.imshow(grid_rgb(bundle.grid), extent=extent, interpolation="nearest")
+    xy = g.position_xy_m[trail_poses]
+    ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:orange", lw=2, label="trail")
+    ax.plot(*xy[0], "o", color="tab:orange", ms=9, mfc="white", label="start")
+    ax.plot(*xy[-1], "s", color="tab:red", ms=8, label="end")
+    end_heading = g.heading_rad[trail_poses[-1]]
+    ax.arrow(xy[-1, 0], xy[-1, 1], 0.3 * np.cos(end_heading), 0.3 * np.sin(end_heading), color="tab:red", width=0.02)
+    if destinations:
+        d = g.position_xy_m[destinations]
+        ax.plot(d[:, 0], d[:, 1], "D", color="tab:purple", ms=6, mfc="none", label="destinations")
+    if target_xy_m is not None:
+        ax.plot(target_xy_m[0], target_xy_m[1], "*", color="tab:green", ms=16, label="target estimate")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="best", fontsize=8, framealpha=0.85)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
