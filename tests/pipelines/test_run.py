@@ -102,3 +102,29 @@ def test_bad_input_one_line_error(tiny_scene, tiny_bundle, tmp_path, args, messa
     assert res.exit_code != 0
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("Error:") and message in lines[0], res.output
+
+
+@pytest.mark.real_avd
+def test_pomp_beats_random_walk_on_a_real_scene(tmp_path_factory):
+    """Home_005_2's pose-graph bundle (no depth: docking localises from bearings), the first 4
+    EAT starts of each of the 5 targets: POMP succeeds far more often than the random walk."""
+    import csv
+
+    from mapping.datasets import default_avd_root
+    from pipelines.build_map import build_map
+
+    root = default_avd_root()
+    if not (root / "Home_005_2").is_dir():
+        pytest.skip(f"real AVD metadata not found at {root} (set POMP_AVD_ROOT)")
+    bundle = tmp_path_factory.mktemp("real") / "Home_005_2"
+    build_map(root / "Home_005_2", bundle, source="posegraph", rrd=False)
+    starts: dict[str, list[str]] = {}
+    with open(root / "eat_test_setups" / "exploration_familiar_objects_familiar_scenes.csv") as f:
+        for scene, target, start in csv.reader(f):
+            if scene == "Home_005_2":
+                starts.setdefault(target, []).append(start)
+    sr = {}
+    for method in ("pomp", "random"):
+        runs = [play_episode(EpisodeSpec(str(bundle), t, s, method, "gt", 125, 0)).result for t in sorted(starts) for s in starts[t][:4]]
+        sr[method] = np.mean([r.success for r in runs])
+    assert sr["pomp"] >= 0.6 and sr["pomp"] >= sr["random"] + 0.3, sr
