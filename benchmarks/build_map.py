@@ -2,11 +2,12 @@
 VoxelBlockGrid integration of the same frames, run side by side on the same machine.
 
     .venv/bin/python benchmarks/build_map.py [--workdir out/bench_build_map] [--preset easy]
-        [--width 640 --height 360] [--hd-preset tiny] [--no-hd]
+        [--width 640 --height 360] [--hd-preset easy] [--no-hd]
 
 Run 1: a synthetic scene of AVD size (preset ``easy``: 924 frames) at ``--width x --height``.
-Run 2 (unless ``--no-hd``): 1920x1080 frames like AVD, on preset ``--hd-preset`` (``tiny``: 180
-frames, to keep rendering time bounded). "Bare integration" reads each frame's depth and colour
+Run 2 (unless ``--no-hd``): 1920x1080 frames like AVD, on preset ``--hd-preset`` (``easy``: the
+same AVD-size scene; rendering it at 1080p takes ~20 min the first time, then the scene is reused
+from the workdir; ``--hd-preset tiny`` gives a quick 192-frame run). "Bare integration" reads each frame's depth and colour
 with ``o3d.t.io.read_image`` and integrates it with the build's voxel size, truncation, depth range
 and block count, nothing else. The last line printed is one JSON object.
 """
@@ -111,7 +112,7 @@ def main() -> None:
     ap.add_argument("--preset", default="easy")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=360)
-    ap.add_argument("--hd-preset", default="tiny")
+    ap.add_argument("--hd-preset", default="easy")
     ap.add_argument("--no-hd", action="store_true")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
