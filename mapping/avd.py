@@ -205,9 +205,6 @@ class AvdScene:
             raise DataError(f"{path}: colour image missing or unreadable")
         return bgr[:, :, ::-1].copy()
 
-    def boxes_of(self, name: str, instance_ids: set[int] | frozenset[int]) -> list[Box]:
-        return [b for b in self.image(name).boxes if b.instance_id in instance_ids]
-
     @cached_property
     def _pose_graph(self) -> PoseGraph:
         return _build_pose_graph(self.images)
