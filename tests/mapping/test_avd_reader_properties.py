@@ -73,22 +73,14 @@ def test_mistyped_boxes(template, tmp_path_factory, data):
     _check(root, "annotations.json")
 
 
+@pytest.mark.parametrize("name", ["annotations.json", "image_structs.mat"])
 @SETTINGS
 @given(cut=st.floats(0.0, 0.999))
-def test_truncated_annotations(template, tmp_path_factory, cut):
+def test_truncated_files(template, tmp_path_factory, name, cut):
     root = _copy(template, tmp_path_factory)
-    text = (root / "annotations.json").read_bytes()
-    (root / "annotations.json").write_bytes(text[: int(len(text) * cut)])
-    _check(root, "annotations.json")
-
-
-@SETTINGS
-@given(cut=st.floats(0.0, 0.999))
-def test_truncated_mat(template, tmp_path_factory, cut):
-    root = _copy(template, tmp_path_factory)
-    raw = (root / "image_structs.mat").read_bytes()
-    (root / "image_structs.mat").write_bytes(raw[: int(len(raw) * cut)])
-    _check(root, "image_structs.mat")
+    raw = (root / name).read_bytes()
+    (root / name).write_bytes(raw[: int(len(raw) * cut)])
+    _check(root, name)
 
 
 @SETTINGS
