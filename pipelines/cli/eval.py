@@ -21,7 +21,9 @@ SWEEP_METHODS = "pomp,partial-pomp"
 @click.option("--protocol", type=click.Choice(["avdb", "eat"]), required=True, help="avdb: every present instance in turn; eat: EAT's 5 targets and episode list.")
 @click.option("--methods", default=None, help=f"Comma-separated methods. Default: {DEFAULT_METHODS} ({SWEEP_METHODS} with --sweep).")
 @click.option("--detector", default="gt", show_default=True, help="Detector spec (gt, noisy:miss=R,fp=Q,seed=S[,model=counts|per-box], file:PATH, torchscript:PATH).")
-@click.option("--sweep", type=click.Choice(["missing", "false-positive"]), default=None, help="Sweep the missing-detection or false-positive ratio over 0, 0.2, 0.4, 0.6, 0.8.")
+@click.option("--sweep", default=None, metavar="KIND[,KIND]",
+              help="Sweep the missing-detection (missing) or false-positive (false-positive) ratio over 0, 0.2, 0.4, 0.6, 0.8; "
+              "--sweep missing,false-positive runs both in one report (the paper's Figure 4; ratio 0 is run once).")
 @click.option("--episodes", type=click.IntRange(min=1), default=None, help="At most N episodes per scene (a seeded sample, the same for every method). Default: all.")
 @click.option("--success", type=click.Choice(["avdb", "eat"]), default="avdb", show_default=True,
               help="Success criterion: avdb, the final image is in AVD's success set (AVDB/destination_images.json or the derived rule); "

@@ -21,7 +21,7 @@ from pipelines.episode.spec import EpisodeResult, EpisodeSpec
 from pipelines.evaluation.config import EvalConfig, Experiment
 from pipelines.evaluation.episode_store import EpisodeStore, result_row
 from pipelines.evaluation.executors import EXECUTORS, default_workers, run_episodes
-from pipelines.evaluation.plan import PlannedEpisode, plan_episodes
+from pipelines.evaluation.plan import PlannedEpisode, canonical_sweep, plan_episodes
 from pipelines.evaluation.protocols import SceneInfo, scene_info, starts_source
 from pipelines.evaluation.report import ReportContext, write_report
 from pipelines.evaluation.report_dir import open_report_dir
@@ -177,7 +177,7 @@ def evaluate(
     prov = provenance or ContentProvenance()
     prov.check([p.spec for p in plan])
     keys = {p.spec.key(): prov.key(p.spec) for p in plan}
-    experiment = Experiment(protocol, tuple(methods), detector, sweep, episodes, seed, success, tuple(i.bundle_dir for i in infos), config)
+    experiment = Experiment(protocol, tuple(methods), detector, canonical_sweep(sweep), episodes, seed, success, tuple(i.bundle_dir for i in infos), config)
     context = report_context(infos, plan, protocol, config)
     with open_report_dir(report_dir, experiment.settings(), restart) as out:
         store = EpisodeStore(out / "episodes.csv")

@@ -1,10 +1,12 @@
 """The episodes of an evaluation: the protocol's (scene, target, start) triples crossed with the
-methods and, with a sweep, the detector ratios.
+methods and, with a sweep, the detector ratios of each sweep kind.
 
 Every episode's seed is derived from the user's seed and the triple (not the method or ratio), so
 the methods meet the same random draws where they can. A sweep's detector (the paper's exact
 counts) is seeded by the user's seed alone: its noisy scene is drawn per (scene, target, seed), so
-every start of a target meets the same one.
+every start of a target meets the same one. Ratio 0 is the same noise-free detector for every
+kind, so a sweep over both kinds (the paper's Figure 4 in one report) plans it once, under the
+first kind; `in_sweep` says which episodes stand for a (kind, ratio) point.
 """
 
 from __future__ import annotations
@@ -28,10 +30,38 @@ class PlannedEpisode:
     scene: str
     difficulty: str
     ratio: float | None = None
+    kind: str | None = None
+    """The sweep kind (`SWEEPS`) it was planned under, None without a sweep."""
 
     def sort_key(self) -> tuple:
         s = self.spec
-        return (self.scene, -1.0 if self.ratio is None else self.ratio, s.method, s.target, s.start_image, s.detector, s.seed, s.key())
+        kind = -1 if self.kind is None else SWEEPS.index(self.kind)
+        return (self.scene, kind, -1.0 if self.ratio is None else self.ratio, s.method, s.target, s.start_image, s.detector, s.seed, s.key())
+
+
+def sweep_kinds(sweep: str | None) -> tuple[str, ...]:
+    """The kinds of a ``--sweep`` value, in `SWEEPS` order: one kind, or several comma-separated
+    (``missing,false-positive``: both rows of the paper's Figure 4); () for None."""
+    if sweep is None:
+        return ()
+    kinds = [k.strip() for k in sweep.split(",")]
+    bad = [k for k in kinds if k not in SWEEPS]
+    if bad or not kinds:
+        raise PompError(f"sweep {bad[0] if bad else sweep!r} is not one of {SWEEPS} (several may be given, comma-separated)")
+    if len(set(kinds)) != len(kinds):
+        raise PompError(f"sweep {sweep!r} names a kind twice")
+    return tuple(k for k in SWEEPS if k in kinds)
+
+
+def canonical_sweep(sweep: str | None) -> str | None:
+    """`sweep` with its kinds in `SWEEPS` order (so ``false-positive,missing`` is the same experiment)."""
+    return ",".join(sweep_kinds(sweep)) or None
+
+
+def in_sweep(p: PlannedEpisode, kind: str, ratio: float) -> bool:
+    """Whether `p` is an episode of the sweep point (`kind`, `ratio`): planned there, or at ratio 0,
+    which is the same noise-free detector for every kind and planned once."""
+    return p.ratio == ratio and (p.kind == kind or ratio == 0.0)
 
 
 def sweep_noise_model(detector: str) -> str:
@@ -74,9 +104,8 @@ def plan_episodes(
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
         raise PompError(f"method {bad[0] if bad else ''!r} is not one of {METHODS}")
-    if sweep is not None and sweep not in SWEEPS:
-        raise PompError(f"sweep {sweep!r} is not one of {SWEEPS}")
-    model = sweep_noise_model(detector) if sweep is not None else None
+    kinds = sweep_kinds(sweep)
+    model = sweep_noise_model(detector) if kinds else None
     names = [i.scene for i in infos]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -90,16 +119,18 @@ def plan_episodes(
         triples += eps
     triples = sample_episodes(triples, episodes, seed)
     max_steps = config.protocol.max_steps(protocol)
-    ratios: Sequence[float | None] = config.sweep_ratios if sweep else (None,)
+    points: list[tuple[str | None, float | None]] = [(None, None)]
+    if kinds:  # ratio 0 is the same detector for every kind: planned once, under the first
+        points = [(k, r) for i, k in enumerate(kinds) for r in config.sweep_ratios if not (i and r == 0.0)]
     plan = []
     for t in triples:
         info = by_scene[t.scene]
         ep_seed = derive_seed(seed, "episode", t.scene, t.target, t.start_image)
-        for ratio in ratios:
+        for kind, ratio in points:
             # counts: one noisy scene per (scene, target, seed), whatever the start; per-box: per episode
-            det = detector if ratio is None else sweep_detector(sweep or "", ratio, seed if model == NOISE_MODELS[0] else ep_seed, model or "")
+            det = detector if kind is None or ratio is None else sweep_detector(kind, ratio, seed if model == NOISE_MODELS[0] else ep_seed, model or "")
             for m in methods:
                 spec = EpisodeSpec(info.bundle_dir, t.target, t.start_image, m, det, max_steps, ep_seed, tuple(config.planner_overrides),
                                    tuple(config.success_rule_overrides), tuple(config.docking_overrides))
-                plan.append(PlannedEpisode(spec, info.scene, info.difficulty, ratio))
+                plan.append(PlannedEpisode(spec, info.scene, info.difficulty, ratio, kind))
     return sorted(plan, key=PlannedEpisode.sort_key)

@@ -18,7 +18,7 @@ from mapping.atomic import atomic_path, atomic_write_json, atomic_write_text
 from pipelines.benchmark.metrics import mean_over_scenes, summarise_rows
 from pipelines.evaluation.config import Experiment
 from pipelines.episode.detectors.ground_truth import NOISE_MODEL_DEFINITIONS, NOISE_MODELS
-from pipelines.evaluation.plan import PlannedEpisode, sweep_noise_model
+from pipelines.evaluation.plan import PlannedEpisode, in_sweep, sweep_kinds, sweep_noise_model
 from pipelines.evaluation.protocols import DIFFICULTY_ORDER
 
 METHOD_LABELS = {"random": "Random walk", "partial-pomp": "Partial-POMP", "pomp": "POMP", "pomp-online": "POMP, online map"}
@@ -133,21 +133,30 @@ def sources_markdown(block: dict[str, Any]) -> str:
     return ("\nSources:\n" + "\n".join(lines) + "\n") if lines else ""
 
 
+def sweep_points(plan: Sequence[PlannedEpisode], kinds: Sequence[str]) -> list[tuple[str, float]]:
+    """The (kind, ratio) points of a sweep over `kinds`, in report order (each kind's ratios rising)."""
+    ratios = sorted({p.ratio for p in plan if p.ratio is not None})
+    return [(k, r) for k in kinds for r in ratios if any(in_sweep(p, k, r) for p in plan)]
+
+
 def write_aos_files(out: Path, plan: Sequence[PlannedEpisode], rows: Sequence[dict[str, str]], methods: Sequence[str],
-                    instance_id: dict[tuple[str, str], int]) -> tuple[dict[str, Path], list[str]]:
-    """``aos/<method>.json`` (``aos/<method>-<ratio>.json`` per sweep ratio) in AVD's model-output
-    format (`pipelines.benchmark.aos`); a method whose paths AVD's format cannot hold is skipped and
-    named in the returned notes."""
+                    instance_id: dict[tuple[str, str], int], kinds: Sequence[str] = ()) -> tuple[dict[str, Path], list[str]]:
+    """``aos/<method>.json`` in AVD's model-output format (`pipelines.benchmark.aos`); with a sweep
+    ``aos/<method>-<ratio>.json`` per ratio, or ``aos/<method>-<kind>-<ratio>.json`` when it sweeps
+    several `kinds`. A method whose paths AVD's format cannot hold is skipped and named in the
+    returned notes."""
     from mapping.errors import DataError
     from pipelines.benchmark.aos import aos_paths
 
     (out / "aos").mkdir(exist_ok=True)
     files, notes = {}, []
-    ratios = sorted({p.ratio for p in plan}, key=lambda r: -1.0 if r is None else r)
+    points: list[tuple[str | None, float | None]] = [(None, None)]
+    if kinds:
+        points = list(sweep_points(plan, kinds))
     for m in methods:
-        for ratio in ratios:
-            name = m if ratio is None else f"{m}-{ratio:g}"
-            sel = [row for p, row in zip(plan, rows) if p.spec.method == m and p.ratio == ratio]
+        for kind, ratio in points:
+            name = m if kind is None else f"{m}-{ratio:g}" if len(kinds) == 1 else f"{m}-{kind}-{ratio:g}"
+            sel = [row for p, row in zip(plan, rows) if p.spec.method == m and (kind is None or in_sweep(p, kind, ratio or 0.0))]
             try:
                 data = aos_paths(sel, instance_id)
             except DataError as exc:
@@ -169,14 +178,18 @@ class ReportContext:
 
 def write_report(out: Path, experiment: Experiment, plan: Sequence[PlannedEpisode], rows: Sequence[dict[str, str]],
                  context: ReportContext, rrd: bool = True) -> tuple[dict[str, Any], dict[str, Path]]:
-    """results.json, table.md, aos/, with a sweep sweep.csv and sweep.png, and eval.rrd. `rows` align with `plan`."""
+    """results.json, table.md, aos/, with a sweep sweep.csv and sweep.png, and eval.rrd. `rows` align with `plan`.
+
+    With a sweep, results.json's top-level results are the first sweep point's (ratio 0: no noise)
+    and its ``sweep`` holds every ratio (`sweep_block`); a sweep over several kinds makes ``sweep``
+    a list of such blocks, one per kind."""
     e = experiment
+    kinds = sweep_kinds(e.sweep)
     scenes = [SceneColumn(p.scene, p.difficulty) for p in plan]
-    ratios = sorted({p.ratio for p in plan if p.ratio is not None})
-    blocks = [(r, results_block([row for p, row in zip(plan, rows) if p.ratio == r], scenes, e.methods, e.success, context.sources))
-              for r in ratios] if e.sweep else []
-    main = blocks[0][1] if e.sweep else results_block(rows, scenes, e.methods, e.success, context.sources)
-    files, notes = write_aos_files(out, plan, rows, e.methods, context.instance_id)
+    blocks = [(k, r, results_block([row for p, row in zip(plan, rows) if in_sweep(p, k, r)], scenes, e.methods, e.success, context.sources))
+              for k, r in sweep_points(plan, kinds)]
+    main = blocks[0][2] if blocks else results_block(rows, scenes, e.methods, e.success, context.sources)
+    files, notes = write_aos_files(out, plan, rows, e.methods, context.instance_id, kinds)
     results: dict[str, Any] = {
         "protocol": e.protocol, "detector": e.detector, "seed": e.seed, "methods": list(e.methods), "episodes_per_scene": e.episodes,
         "success_criterion": e.success,
@@ -185,14 +198,15 @@ def write_report(out: Path, experiment: Experiment, plan: Sequence[PlannedEpisod
     }
     if notes:
         results["notes"] = notes
-    if e.sweep:
-        results["detector"] = f"{e.detector} with {e.sweep} ratio {blocks[0][0]:g}"
-        results["sweep"] = sweep_block(e.sweep, e.detector, blocks)
+    if blocks:
+        results["detector"] = f"{e.detector} with {e.sweep} ratio {blocks[0][1]:g}"
+        per_kind = [sweep_block(k, e.detector, [(r, b) for kk, r, b in blocks if kk == k]) for k in kinds]
+        results["sweep"] = per_kind[0] if len(kinds) == 1 else per_kind
     atomic_write_json(out / "results.json", results)
     files["results"] = out / "results.json"
     label = CRITERION_LABELS[e.success]
-    if e.sweep:
-        table = "\n".join(table_markdown(b, e.methods, f"{SWEEP_KINDS[e.sweep]} {r:g}, {label}") for r, b in blocks)
+    if blocks:
+        table = "\n".join(table_markdown(b, e.methods, f"{SWEEP_KINDS[k]} {r:g}, {label}") for k, r, b in blocks)
     else:
         table = table_markdown(main, e.methods, f"{e.protocol} protocol, detector {e.detector}, {label}")
     atomic_write_text(out / "table.md", table + sources_markdown(main))
@@ -204,13 +218,13 @@ def write_report(out: Path, experiment: Experiment, plan: Sequence[PlannedEpisod
 def _write_sweep_and_rrd(out: Path, e: Experiment, blocks: list, main: dict[str, Any], rows: Sequence[dict[str, str]], rrd: bool) -> dict[str, Path]:
     files: dict[str, Path] = {}
     srows = None
-    if e.sweep:
+    if blocks:
         model = sweep_noise_model(e.detector)
-        srows = sweep_rows(e.sweep, blocks, e.methods, model)
+        srows = [row for k in sweep_kinds(e.sweep) for row in sweep_rows(k, [(r, b) for kk, r, b in blocks if kk == k], e.methods, model)]
         atomic_write_text(out / "sweep.csv", sweep_csv_text(srows))
         from pipelines.viz.sweep_plot import plot_sweep
 
-        plot_sweep(out / "sweep.png", e.sweep, srows, [m for m in e.methods if m != "random"] or list(e.methods), model)
+        plot_sweep(out / "sweep.png", srows, [m for m in e.methods if m != "random"] or list(e.methods), model)
         files["sweep_csv"] = out / "sweep.csv"
         files["sweep_png"] = out / "sweep.png"
     if rrd:

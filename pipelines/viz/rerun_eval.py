@@ -12,7 +12,8 @@
   overlay in one plot. Not logged for a sweep, whose episodes mix detector ratios.
 - with a sweep: ``sweep/<metric>/<method>`` (`rr.Scalars`, the mean over scenes) on the ``ratio``
   timeline, a sequence in percent (0, 20, …, 80), and with several scenes
-  ``sweep_per_scene/<metric>/<method>/<scene>``.
+  ``sweep_per_scene/<metric>/<method>/<scene>``; a sweep over several kinds puts each kind's under
+  ``sweep/<kind>/…`` and ``sweep_per_scene/<kind>/…``.
 
 The default blueprint shows all of them; its time panel selects the timeline the plots use.
 """
@@ -65,14 +66,28 @@ def summary_markdown(block: dict[str, Any], methods: Sequence[str], note: str = 
     return "\n".join(lines) + "\n"
 
 
-def _blueprint(scenes: Sequence[str], sweep: bool) -> rrb.Blueprint:
+def _kinds(sweep: Sequence[dict[str, Any]] | None) -> list[str]:
+    """The sweep's kinds in row order; [] without a sweep."""
+    return list(dict.fromkeys(r["kind"] for r in sweep or ()))
+
+
+def _sweep_root(base: str, kind: str, kinds: Sequence[str]) -> str:
+    """``base`` for a one-kind sweep, ``base/<kind>`` when the recording holds several."""
+    return base if len(kinds) == 1 else f"{base}/{kind}"
+
+
+def _blueprint(scenes: Sequence[str], kinds: Sequence[str]) -> rrb.Blueprint:
     x = ", ".join(f"{i}: {s}" for i, s in enumerate(scenes))
     bars = [rrb.BarChartView(origin=k, name=f"{title} per scene ({x})") for k, (_, title) in BARS.items()]
-    if sweep:
-        plots: list[Any] = [rrb.TimeSeriesView(origin=f"sweep/{k}", name=f"{title} vs ratio (%)") for k, (_, title) in SWEEP.items()]
-        if len(scenes) > 1:
-            plots += [rrb.TimeSeriesView(origin=f"sweep_per_scene/{k}", name=f"{title} vs ratio (%), per scene") for k, (_, title) in SWEEP.items()]
-        top: Any = rrb.Horizontal(*plots)
+    if kinds:
+        plots: list[Any] = []
+        for kind in kinds:
+            what = "ratio" if len(kinds) == 1 else SWEEP_KINDS.get(kind, kind)
+            plots += [rrb.TimeSeriesView(origin=f"{_sweep_root('sweep', kind, kinds)}/{k}", name=f"{title} vs {what} (%)") for k, (_, title) in SWEEP.items()]
+            if len(scenes) > 1:
+                plots += [rrb.TimeSeriesView(origin=f"{_sweep_root('sweep_per_scene', kind, kinds)}/{k}", name=f"{title} vs {what} (%), per scene")
+                          for k, (_, title) in SWEEP.items()]
+        top: Any = rrb.Horizontal(*plots) if len(kinds) == 1 else rrb.Grid(*plots)
         timeline = "ratio"
     else:
         top = rrb.TimeSeriesView(origin="episodes/success_rate", name="running SR over each method's episodes",
@@ -110,9 +125,11 @@ def _log_running_sr(rec: Any, methods: Sequence[str], rows: Sequence[dict[str, A
 
 
 def _log_sweep(rec: Any, methods: Sequence[str], sweep: Sequence[dict[str, Any]], several_scenes: bool) -> None:
-    for k in SWEEP:
-        for j, m in enumerate(methods):
-            rec.log(f"sweep/{k}/{m}", rr.SeriesLines(names=_label(m), colors=method_colour(m, j), widths=2.0), static=True)
+    kinds = _kinds(sweep)
+    for kind in kinds:
+        for k in SWEEP:
+            for j, m in enumerate(methods):
+                rec.log(f"{_sweep_root('sweep', kind, kinds)}/{k}/{m}", rr.SeriesLines(names=_label(m), colors=method_colour(m, j), widths=2.0), static=True)
     for r in sweep:
         per_scene = r["scene"] != "mean"
         if per_scene and not several_scenes:
@@ -120,7 +137,8 @@ def _log_sweep(rec: Any, methods: Sequence[str], sweep: Sequence[dict[str, Any]]
         rec.set_time("ratio", sequence=int(round(float(r["ratio"]) * 100)))
         for k, (key, _) in SWEEP.items():
             if r[key] is not None:
-                path = f"sweep_per_scene/{k}/{r['method']}/{r['scene']}" if per_scene else f"sweep/{k}/{r['method']}"
+                root = _sweep_root("sweep_per_scene" if per_scene else "sweep", r["kind"], kinds)
+                path = f"{root}/{k}/{r['method']}/{r['scene']}" if per_scene else f"{root}/{k}/{r['method']}"
                 rec.log(path, rr.Scalars(float(r[key])))
 
 
@@ -128,7 +146,7 @@ def write_eval_rrd(path: Path, block: dict[str, Any], methods: Sequence[str], ro
     """Write eval.rrd from the report's results `block`, the episode `rows` and the `sweep` rows."""
     rec = rr.RecordingStream("pomp_eval", recording_id=recording_id)
     scenes = list(block["scenes"])
-    rec.save(str(path), default_blueprint=_blueprint(scenes, bool(sweep)))
+    rec.save(str(path), default_blueprint=_blueprint(scenes, _kinds(sweep)))
     note = f" at {SWEEP_KINDS.get(sweep[0]['kind'], sweep[0]['kind'])} {min(float(r['ratio']) for r in sweep):g}" if sweep else ""
     rec.log("summary", rr.TextDocument(summary_markdown(block, methods, note), media_type=rr.MediaType.MARKDOWN), static=True)
     _log_bars(rec, block, methods)

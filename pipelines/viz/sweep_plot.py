@@ -2,9 +2,9 @@
 
 One row of two panels per sweep kind: success rate and average path length (moves, over
 successes) against the ratio in percent, one line per method (POMP and partial-POMP), the mean
-over the sweep's scenes. `plot_sweep` draws one kind (what ``pomp-eval --sweep`` writes);
-`plot_figure4` stacks the rows of several ``sweep.csv`` files (missing detections above false
-positives, as in the paper)::
+over the sweep's scenes, missing detections above false positives as in the paper. `plot_sweep`
+draws what ``pomp-eval --sweep`` writes (``--sweep missing,false-positive``: the whole figure);
+`plot_figure4` stacks the rows of several ``sweep.csv`` files, for sweeps run apart::
 
     python -m pipelines.viz.sweep_plot out/fig4_missing/sweep.csv out/fig4_fp/sweep.csv -o out/figure4.png
 """
@@ -57,38 +57,40 @@ def _save(fig: Any, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_sweep(path: Path, kind: str, rows: Sequence[dict[str, Any]], methods: Sequence[str], noise_model: str | None = None) -> None:
-    """sweep.png: success rate and APL (mean over scenes) against the ratio, one line per method."""
+def _kind_order(kind: str) -> int:
+    return list(SWEEP_KINDS).index(kind) if kind in SWEEP_KINDS else len(SWEEP_KINDS)
+
+
+def plot_sweep(path: Path, rows: Sequence[dict[str, Any]], methods: Sequence[str] = ("pomp", "partial-pomp"), noise_model: str | None = None) -> None:
+    """sweep.png: per sweep kind in `rows` (missing detections first, as in the paper), a row of
+    success rate and APL (mean over scenes) against the ratio, one line per method of `methods`
+    present in the rows; `noise_model` (else each kind's rows' own) titles the panels."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    _draw_row(axes, kind, rows, methods, noise_model)
+    by_kind: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_kind.setdefault(r["kind"], []).append(r)
+    if not by_kind:
+        raise ValueError("no sweep rows to plot")
+    kinds = sorted(by_kind, key=_kind_order)
+    fig, axes = plt.subplots(len(kinds), 2, figsize=(9, 3.6 * len(kinds)), squeeze=False)
+    for row, kind in zip(axes, kinds):
+        part = by_kind[kind]
+        present = [m for m in methods if any(r["method"] == m for r in part)]
+        _draw_row(row, kind, part, present, noise_model or part[0].get("noise_model") or None)
     _save(fig, path)
 
 
 def plot_figure4(sweep_csvs: Sequence[Path], path: Path, methods: Sequence[str] = ("pomp", "partial-pomp")) -> None:
-    """The paper's Figure 4 from ``sweep.csv`` files: one row per sweep kind (missing first)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    by_kind: dict[str, list[dict[str, str]]] = {}
-    for f in sweep_csvs:
-        for r in csv.DictReader(Path(f).read_text().splitlines()):
-            by_kind.setdefault(r["kind"], []).append(r)
-    kinds = sorted(by_kind, key=lambda k: list(SWEEP_KINDS).index(k) if k in SWEEP_KINDS else len(SWEEP_KINDS))
-    if not kinds:
+    """The paper's Figure 4 from ``sweep.csv`` files (e.g. of one-kind sweeps run apart): one row
+    per sweep kind, missing detections first."""
+    rows = [r for f in sweep_csvs for r in csv.DictReader(Path(f).read_text().splitlines())]
+    if not rows:
         raise ValueError("no sweep rows in " + ", ".join(map(str, sweep_csvs)))
-    fig, axes = plt.subplots(len(kinds), 2, figsize=(9, 3.6 * len(kinds)), squeeze=False)
-    for row, kind in zip(axes, kinds):
-        rows = by_kind[kind]
-        present = [m for m in methods if any(r["method"] == m for r in rows)]
-        _draw_row(row, kind, rows, present, rows[0].get("noise_model") or None)
-    _save(fig, path)
+    plot_sweep(path, rows, methods)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

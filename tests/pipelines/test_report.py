@@ -67,7 +67,7 @@ def test_sweep_csv_png_and_rrd(tmp_path):
     assert len(parsed) == 3 * 2 * 3
     mean_pomp = [p for p in parsed if p["method"] == "pomp" and p["scene"] == "mean"]
     assert [p["sr"] for p in mean_pomp] == ["0.625", "0.625", "0.0"] and mean_pomp[-1]["apl"] == ""
-    plot_sweep(tmp_path / "sweep.png", "missing", rows, ["pomp"])
+    plot_sweep(tmp_path / "sweep.png", rows, ["pomp"])
     assert (tmp_path / "sweep.png").read_bytes()[:4] == b"\x89PNG"
 
     from rerun.chunk import RrdReader

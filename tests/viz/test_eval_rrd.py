@@ -62,3 +62,17 @@ def test_sweep(tmp_path):
     assert not any(p.startswith("/episodes") for p in a)  # a sweep's episodes mix ratios
     origins = {v.origin for v in blueprint_views(path)}
     assert {"sweep/success_rate", "sweep/apl", "sweep_per_scene/success_rate", "SR"} <= origins
+
+
+def test_sweep_over_both_kinds_keeps_them_apart(tmp_path):
+    blocks = [(r, results_block(ROWS, SCENES, METHODS)) for r in (0.0, 0.4)]
+    srows = sweep_rows("missing", blocks, METHODS) + sweep_rows("false-positive", blocks, METHODS)
+    path = write_eval_rrd(tmp_path / "eval.rrd", blocks[0][1], METHODS, ROWS, srows)
+    for kind in ("missing", "false-positive"):
+        assert logged_at(path, f"/sweep/{kind}/success_rate/pomp", "ratio") == [0, 40]
+        assert logged_at(path, f"/sweep_per_scene/{kind}/apl/random/A", "ratio") == [0, 40]
+    assert not any(p.startswith("/sweep/success_rate") for p in archetypes(path))  # one kind would hide the other
+    views = blueprint_views(path)
+    assert {"sweep/missing/success_rate", "sweep/false-positive/apl", "sweep_per_scene/false-positive/success_rate"} <= {v.origin for v in views}
+    for v in views:
+        assert all(e in archetypes(path) or any(x.startswith(e + "/") for x in archetypes(path)) for e in view_entities(v)), v
