@@ -52,7 +52,8 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         return from_dict(tp, value, prefix=f"{where}.")
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if value is None:
+        # TOML has no null: an optional key is switched off with the string "none"
+        if value is None or (type(None) in typing.get_args(tp) and isinstance(value, str) and value.lower() == "none"):
             return None
         return _coerce(value, args[0], where)
     if origin is tuple:

@@ -165,6 +165,9 @@ class VerificationConfig:
     that frame does not show it (a miss is then likelier than a coincidence), count."""
     destination_tries: int = 2
     """Destinations tried for a hypothesis (each a different pose) before it waits for a new view, count."""
+    look_again_max_moves: int | None = 4
+    """A further destination is tried only if it is at most this many moves away (a second look
+    from across the room costs more than it tells: the search resumes instead), moves; None: any."""
     view_margin: float = 0.15
     """A point counts as in view only when it projects at least this fraction of the image width
     inside either edge, fraction of the width in [0, 0.5)."""
@@ -175,6 +178,12 @@ class VerificationConfig:
     """When the moves left are no more than the docking path to the best-supported hypothesis
     (live or not) plus this many, the agent docks there and stops whatever it sees: a guess beats
     running out of moves, moves; None: never (the search may end at the budget)."""
+    guess_unexplored_fraction: float | None = 0.05
+    """The last guess comes early once the search has nothing left to pursue: no hypothesis is
+    eligible and the frames so far have seen all candidate cells but this fraction of them (the
+    cells near the best-supported hypothesis not counted; `mapping.visibility`'s "seen"). A target
+    seen rarely (many missed detections) is then the best remaining explanation, and searching on
+    only lengthens the path; fraction of the candidate cells in [0, 1); None: only near the end."""
 
     def __post_init__(self) -> None:
         for name in ("agree_radius_m", "bearing_agree_radius_m", "unseen_per_view", "lone_unseen_per_view"):
@@ -184,6 +193,10 @@ class VerificationConfig:
         for name in ("confirm_views", "stop_views", "destination_tries"):
             if not 1 <= getattr(self, name) <= 100:
                 raise ValueError(f"{name} must be in [1, 100], got {getattr(self, name)}")
+        if self.look_again_max_moves is not None and not 1 <= self.look_again_max_moves <= 10_000:
+            raise ValueError(f"look_again_max_moves must be in [1, 10000] or None, got {self.look_again_max_moves}")
+        if self.guess_unexplored_fraction is not None and not 0 <= self.guess_unexplored_fraction < 1:
+            raise ValueError(f"guess_unexplored_fraction must be in [0, 1) or None, got {self.guess_unexplored_fraction}")
         if not 0 <= self.view_margin < 0.5:
             raise ValueError(f"view_margin must be in [0, 0.5), got {self.view_margin}")
         if not 0 < self.lower_factor <= 1:

@@ -1,0 +1,207 @@
+"""``pomp`` and ``partial-pomp`` with the false-positive handling (``verification.enabled``, the
+default): `VerifiedSearchThenDock`, the `pipelines.episode.policies.SearchThenDock` that takes a
+detection as evidence for a target hypothesis (`planning.hypotheses`) and stops only where one is
+confirmed; the rule is `planning.config.VerificationConfig`'s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from docking.destination import target_column
+from docking.localise import bearing_ray_world
+from docking.localiser import TargetLocaliser
+from docking.view_check import project_point
+from pipelines.episode.context import EpisodeContext
+from pipelines.episode.detectors import Detection
+from pipelines.episode.policies import STOP, Decision, SearchThenDock
+from planning.hypotheses import Hypotheses, Hypothesis, Probe
+
+
+#: The localiser's estimates that rest on the bearing alone (no depth reading).
+BEARING_ONLY = ("triangulation", "box-height")
+#: The last moves of the budget in which `VerifiedSearchThenDock` weighs a last guess, moves.
+LAST_GUESS_WINDOW = 40
+
+
+class VerifiedSearchThenDock(SearchThenDock):
+    """`SearchThenDock` that survives false positives (``verification.enabled``, the default): a
+    detection is evidence for a target hypothesis (`planning.hypotheses`); docking heads for the
+    best live one and stops only where it is confirmed (the rule: `planning.config.VerificationConfig`).
+    Every frame conditions the planner's belief through its detector model, docking included, so
+    the search resumes where it should.
+    """
+
+    def __init__(self, ctx: EpisodeContext, replan: bool) -> None:
+        super().__init__(ctx, replan)
+        self.cfg = ctx.planner.verification
+        self.hypotheses = Hypotheses(self.cfg)
+        self._localisers: dict[int, TargetLocaliser] = {}
+        self._committed: Hypothesis | None = None
+        self._agreeing: set[int] = set()  # hypotheses this frame backs
+        self._fresh: set[int] = set()  # of them, those this frame added support to
+        self._event: str | None = None
+        self._step = 0
+        self._final = False  # docking toward the last guess: stop at its destination whatever is there
+        self._max_range_m = float(ctx.bundle.visibility_range_m[1])
+        spec, vis = ctx.bundle.grid.spec, ctx.bundle.visibility
+        self._centres_xy = spec.cell_to_world(spec.unflatten(vis.candidate_cells))
+        self._seen = np.zeros(vis.n_candidates, dtype=bool)  # candidate cells some frame so far has seen
+
+    def perceive(self, step: int, pose: int, image: str, detections: list[Detection]) -> np.ndarray | None:
+        self._event, self._step = None, step
+        if step == 0:
+            self.planner.observe(int(bool(detections)))
+        T = self.ctx.scene.image(image).T_world_cam
+        self._seen[self.ctx.bundle.visibility.seen_from(pose)] = True
+        hyps = self.hypotheses
+        was_live = {h.id for h in hyps.items if hyps.live(h)}
+        self._agreeing = self._assign(step, pose, image, T, detections)
+        for h in hyps.items:
+            if h.id not in self._agreeing and pose not in h.support and self._should_see(h, pose, T):
+                h.unseen.add(pose)
+        dropped = [h.id for h in hyps.items if h.id in was_live and not hyps.live(h)]
+        if dropped:
+            self._event = "dropped " + ",".join(map(str, dropped))
+        return self._commit(pose)
+
+    def _assign(self, step: int, pose: int, image: str, T: np.ndarray, detections: list[Detection]) -> set[int]:
+        """Back with each localised detection the hypothesis it agrees with, or open one; the ids backed."""
+        intrinsics = self.ctx.scene.intrinsics
+        probes, boxes = [], []
+        for det in detections:
+            one = self.new_localiser().localise(image, T, det.box)  # this view alone
+            if one is not None:
+                probes.append(Probe(one.xyz_m, T[:3, 3].copy(), bearing_ray_world(det.box, intrinsics, T), one.estimate in BEARING_ONLY))
+                boxes.append(det.box)
+        backed: set[int] = set()
+        self._fresh = set()
+        for h, box in zip(self.hypotheses.assign(probes, self._max_range_m), boxes):
+            backed.add(h.id)
+            if pose in h.support:
+                continue  # a frame seen again adds nothing (AVD's frames are fixed): no re-localisation
+            found = self._localisers.setdefault(h.id, self.new_localiser()).localise(image, T, box)
+            if found is not None:
+                h.xyz_m = found.xyz_m
+            h.support.add(pose)
+            h.unseen.discard(pose)
+            h.last_step = step
+            self._fresh.add(h.id)
+        return backed
+
+    def _should_see(self, h: Hypothesis, pose: int, T: np.ndarray) -> bool:
+        """Whether the frame at `pose` should show `h`: it projects inside the middle of the image
+        (`VerificationConfig.view_margin`), in range, and the visibility cache sees its cell."""
+        width = self.ctx.scene.intrinsics.width
+        u, _, z = project_point(h.xyz_m, T, self.ctx.scene.intrinsics)
+        margin = self.cfg.view_margin * width
+        if not (0 < z <= self._max_range_m and margin <= u <= width - margin):
+            return False
+        vis = self.ctx.bundle.visibility
+        col = target_column(h.xyz_m[:2], vis, self.ctx.bundle.grid.spec, self.ctx.docking.snap_radius_m)
+        seen = vis.seen_from(pose)
+        j = int(np.searchsorted(seen, col))
+        return col >= 0 and j < seen.shape[0] and int(seen[j]) == col
+
+    def _commit(self, pose: int) -> np.ndarray | None:
+        """Dock toward the best eligible hypothesis (a new plan when it changes, a re-plan when a new
+        view refined it); its estimate when (re-)planned, else None."""
+        best = self._committed if self._final else self.hypotheses.best()
+        if best is None:
+            if self._committed is not None:
+                self._committed, self._docker = None, self.new_docker()
+            return None
+        if best is not self._committed:
+            self._committed, self._docker = best, self.new_docker(frozenset(best.tried))
+        elif best.id not in self._fresh or not self._docker.accepts_detections:
+            return None
+        self._docker.on_detection(best.xyz_m, pose)
+        return best.xyz_m
+
+    def decide(self, pose: int, at_end: bool) -> Decision:
+        for _ in range(len(self.hypotheses.items) + 1):  # each pass holds one hypothesis back
+            if not self._docker.active:
+                break
+            action = self._docker.next_action(pose)
+            if action is not None:
+                return STOP if at_end else Decision(action)
+            if at_end or self._final or self._verified(pose):
+                return STOP
+            if not self._docker.active:
+                self._commit(pose)
+        if at_end:
+            return STOP
+        if self._last_guess(pose):
+            return self.decide(pose, at_end)
+        return super().decide(pose, at_end)
+
+    def _verified(self, pose: int) -> bool:
+        """At the destination: stop if the hypothesis is confirmed and the frame shows it (or it
+        has `VerificationConfig.stop_views` views); else try the next destination for it, up to
+        `destination_tries` in all; then it waits for one more agreeing view, and if this frame did
+        not even show it, its detections are retracted from the belief and its cells lowered."""
+        h, hyps = self._committed, self.hypotheses
+        assert h is not None
+        in_view = h.id in self._agreeing
+        if hyps.confirmed(h) and (in_view or len(h.support) >= self.cfg.stop_views):
+            self._event = f"verified {h.id}"
+            return True
+        h.tried.add(pose)
+        if len(h.tried) < self.cfg.destination_tries and hyps.eligible(h):
+            docker = self.new_docker(frozenset(h.tried))
+            plan = docker.on_detection(h.xyz_m, pose)
+            near = self.cfg.look_again_max_moves
+            if plan is not None and (near is None or len(plan.steps) <= near):
+                self._docker = docker
+                self._event = f"looking again at {h.id}"
+                return False
+        hyps.hold(h)
+        if in_view:
+            self._event = f"needs another view {h.id}"
+        else:
+            near = np.flatnonzero(np.hypot(*(self._centres_xy - h.xyz_m[None, :2]).T) <= self.cfg.agree_radius_m)
+            others = set().union(*(g.support for g in hyps.items if g is not h and hyps.live(g)))
+            self.planner.retract(h.support - others, near, self.cfg.lower_factor)
+            self._event = f"not in view {h.id}"
+        self._committed, self._docker = None, self.new_docker()
+        return False
+
+    def _last_guess(self, pose: int) -> bool:
+        """Dock to the likeliest hypothesis and stop whatever is in view (a guess beats running out
+        of moves, or searching a map with nothing left in it): once the search has seen all but
+        `VerificationConfig.guess_unexplored_fraction` of the candidate cells, or when the moves
+        left are no more than the docking path there plus `last_guess_margin_moves` (weighed in
+        the last `LAST_GUESS_WINDOW` moves)."""
+        margin = self.cfg.last_guess_margin_moves
+        left = self.ctx.spec.max_steps - self._step
+        h = self.hypotheses.likeliest()
+        if h is None:
+            return False
+        explored = self._explored(h)
+        if not explored and (margin is None or left > LAST_GUESS_WINDOW):
+            return False
+        docker = self.new_docker()
+        plan = docker.on_detection(h.xyz_m, pose)
+        if plan is None or (not explored and len(plan.steps) + (margin or 0) < left):
+            return False
+        self._committed, self._docker, self._final = h, docker, True
+        self._event = f"last guess {h.id}"
+        return True
+
+    def _explored(self, h: Hypothesis) -> bool:
+        """Whether the frames so far have seen all but `guess_unexplored_fraction` of the candidate
+        cells, those within `agree_radius_m` of `h` not counted."""
+        frac = self.cfg.guess_unexplored_fraction
+        if frac is None:
+            return False
+        far = np.hypot(*(self._centres_xy - h.xyz_m[None, :2]).T) > self.cfg.agree_radius_m
+        return int(np.count_nonzero(far & ~self._seen)) <= frac * self._seen.shape[0]
+
+    def after_move(self, action: int, next_pose: int, next_observation: Callable[[], int]) -> None:
+        self.planner.update(action, next_pose, next_observation())
+
+    def evidence(self) -> dict:
+        h = self._committed
+        return {"event": self._event, "committed": None if h is None else self.hypotheses.summary(h), "n_hypotheses": len(self.hypotheses.items)}
