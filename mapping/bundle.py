@@ -46,6 +46,7 @@ import numpy as np
 
 from mapping.avd_files import METADATA_FILES, metadata_files
 from mapping.errors import BundleError, DataError
+from mapping.json_files import read_json_object
 from mapping.grid import LabelledGrid
 from mapping.intrinsics import CameraIntrinsics
 from mapping.posegraph import PoseGraph
@@ -175,16 +176,7 @@ def load_cameras_npz(path: str | Path) -> tuple[np.ndarray, CameraIntrinsics, tu
 
 def read_manifest(bundle_dir: str | Path) -> dict[str, Any] | None:
     """The manifest of a directory, None if it has none; BundleError if it is not valid JSON."""
-    p = Path(bundle_dir) / MANIFEST
-    if not p.is_file():
-        return None
-    try:
-        data = json.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BundleError(f"{p}: manifest is not valid JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise BundleError(f"{p}: manifest is not a JSON object")
-    return data
+    return read_json_object(Path(bundle_dir) / MANIFEST, BundleError, "manifest")
 
 
 def check_schema(manifest: dict[str, Any], where: Path) -> None:

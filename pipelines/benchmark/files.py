@@ -20,12 +20,12 @@ non-negative integer.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mapping.errors import DataError
+from mapping.json_files import read_json_object
 
 BENCHMARK_DIR = "AVDB"
 DESTINATIONS = "destination_images.json"
@@ -61,16 +61,8 @@ def benchmark_path(scene_dir: str | Path, name: str) -> Path:
     return Path(scene_dir) / BENCHMARK_DIR / name
 
 
-def _load(path: Path) -> Any | None:
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{path}: not a readable JSON file ({exc})".splitlines()[0]) from None
-    if not isinstance(data, dict):
-        raise DataError(f"{path}: expected an object keyed by instance id, got {type(data).__name__}")
-    return data
+def _load(path: Path) -> dict[str, Any] | None:
+    return read_json_object(path, DataError, "benchmark file (an object keyed by instance id)")
 
 
 def _instance(key: Any, path: Path, instance_ids: set[int]) -> int:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
-import json
 import os
 import shutil
 from pathlib import Path
@@ -27,6 +26,7 @@ from typing import Any, Iterator
 
 from mapping.atomic import atomic_write_json, remove_stale_temporaries
 from mapping.errors import DataError, PompError
+from mapping.json_files import read_json_object
 from mapping.output_dir import holds_nothing, make_output_dir, os_reason
 
 LOCK = ".pomp-eval.lock"
@@ -59,16 +59,7 @@ def first_difference(old: Any, new: Any, path: str = "") -> str | None:
 
 def read_experiment(report_dir: Path) -> dict[str, Any] | None:
     """The settings recorded in ``config.json``, None if there is none."""
-    path = report_dir / CONFIG
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{path}: unreadable ({exc})".splitlines()[0]) from None
-    if not isinstance(data, dict):
-        raise DataError(f"{path}: not a JSON object")
-    return data
+    return read_json_object(report_dir / CONFIG, DataError, "the report's settings")
 
 
 def _lock(report_dir: Path):

@@ -75,10 +75,10 @@ def test_benchmark_file_wins_and_groups_take_the_union(scene_dir):
 
 
 @pytest.mark.parametrize("file, content, what", [
-    ("destination_images.json", "[]", "expected an object"),
+    ("destination_images.json", "[]", "not a JSON object"),
     ("destination_images.json", '{"5": "x"}', "entry '5' is not a list"),
     ("destination_images.json", '{"5": ["nope.jpg"]}', "lists 'nope.jpg', which is not an image"),
-    ("destination_images.json", "{", "not a readable JSON"),
+    ("destination_images.json", "{", "not valid JSON"),
     ("destination_images.json", '{"coca_cola_glass_bottle": []}', "key 'coca_cola_glass_bottle' is not an instance id"),
     ("destination_images.json", '{"9999": []}', "instance 9999 is not in the scene"),
     ("AOS_initial_positions.json", '{"5": ["nope.jpg"]}', "AOS_initial_positions.json: entry '5' lists 'nope.jpg'"),
