@@ -15,7 +15,10 @@ Rule (the paper's "closest admissible pose that sees the target position, facing
    error, then lower index) is the destination.
    Before step 2, when the caller knows which poses really see the 3-D point (their depth frames
    show it, `docking.view_check`), the closest facing, in-view one of those wins: the 2-D cache
-   cannot see low furniture hiding an object.
+   cannot see low furniture hiding an object. A pose whose frame has no reading where the point
+   projects (a depth hole: `unknown`) counts as seeing it when the 2-D cache says so: a hole
+   neither confirms nor contradicts, and the closest views are the ones a Kinect cannot read
+   (nothing nearer than 0.5 m).
 3. Fallbacks, in order, when step 2 finds nothing: the same without the vertical test; the
    admissible seeing pose with the smallest heading error (ties: closer); else the closest
    admissible pose facing the target point; else the admissible pose with the smallest heading
@@ -110,6 +113,15 @@ def poses_seeing_column(visibility: VisibilityCache, column: int) -> np.ndarray:
     return np.unique(rows[visibility.indices == column]).astype(np.int64)
 
 
+def _position_distance(xy: np.ndarray, pose_graph: PoseGraph) -> np.ndarray:
+    """float64 (N,) x-y distance from each pose's position (mean camera centre of the poses sharing
+    its `PoseGraph.position_id`) to `xy`, metres."""
+    pid = np.asarray(pose_graph.position_id, dtype=np.int64)
+    count = np.bincount(pid).astype(np.float64)
+    centre = np.stack([np.bincount(pid, pose_graph.position_xy_m[:, k]) for k in (0, 1)], axis=1) / np.maximum(count, 1.0)[:, None]
+    return np.hypot(*(centre[pid] - xy[None, :]).T)
+
+
 def choose_destination_detailed(
     target_xy: np.ndarray,
     pose_graph: PoseGraph,
@@ -118,6 +130,7 @@ def choose_destination_detailed(
     config: DestinationConfig = DestinationConfig(),
     admissible: np.ndarray | None = None,
     confirmed: np.ndarray | None = None,
+    unknown: np.ndarray | None = None,
 ) -> DestinationChoice:
     """`choose_destination` with the reason; see the module docstring for the rule.
 
@@ -129,6 +142,9 @@ def choose_destination_detailed(
         confirmed: optional bool (N,) mask of poses known to really see the point (e.g. from
             their depth frames, `docking.view_check`); when given, the closest facing confirmed
             pose wins before the 2-D rules apply.
+        unknown: optional bool (N,) mask of poses whose depth frame says nothing about the point
+            (no reading where it projects); with `confirmed`, those the 2-D cache sees count as
+            confirmed.
     Raises:
         ValueError: no pose is admissible.
     """
@@ -164,9 +180,14 @@ def choose_destination_detailed(
         order = np.lexsort(tuple(k[cand] for k in reversed(keys)))
         return int(cand[order[0]])
 
-    # Distances compared at millimetre resolution so float noise never beats the heading tie-break.
-    dist_mm = np.rint(dist * 1000.0)
+    # Poses are ranked by the distance of their *position* (the mean camera centre of the views of
+    # one spot), at millimetre resolution: the views of a spot then tie and the heading decides.
+    # With each view's own centre, COLMAP-like pose noise (millimetres between the views of a
+    # spot) picked a view turned 19 degrees away over the one facing the target 3 mm farther.
+    dist_mm = np.rint(_position_distance(xy, pose_graph) * 1000.0)
     sure = np.zeros(n, dtype=bool) if confirmed is None else np.asarray(confirmed, dtype=bool)
+    if confirmed is not None and unknown is not None:
+        sure = sure | (np.asarray(unknown, dtype=bool) & seeing)
     for rule, mask, keys in (
         ("depth-confirmed", ok & sure & facing & in_view_v, (dist_mm, err, idx)),
         ("in-view", ok & seeing & facing & in_view_v, (dist_mm, err, idx)),
@@ -189,6 +210,7 @@ def choose_destination(
     config: DestinationConfig = DestinationConfig(),
     admissible: np.ndarray | None = None,
     confirmed: np.ndarray | None = None,
+    unknown: np.ndarray | None = None,
 ) -> int:
     """Destination pose index for a target at world `target_xy` (see the module docstring)."""
-    return choose_destination_detailed(target_xy, pose_graph, visibility, grid_spec, config, admissible, confirmed).pose
+    return choose_destination_detailed(target_xy, pose_graph, visibility, grid_spec, config, admissible, confirmed, unknown).pose

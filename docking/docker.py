@@ -23,6 +23,7 @@ import numpy as np
 
 from docking.destination import DestinationChoice, DestinationConfig, choose_destination_detailed
 from docking.path import MoveGraph
+from docking.view_check import SEEN, UNKNOWN
 from mapping.grid import GridSpec
 from mapping.posegraph import POMP_ACTIONS, PoseGraph
 from mapping.visibility import VisibilityCache
@@ -83,7 +84,8 @@ class Docker:
         #: Every plan made, in order (the first is partial-pomp's only one).
         self.history: list[Plan] = []
         self._cursor = 0
-        #: Optional (xyz, candidate poses) → bool mask of candidates that really see xyz.
+        #: Optional (xyz, candidate poses) → what each candidate's frame says about xyz: int8
+        #: `docking.view_check` states (SEEN, HIDDEN, UNKNOWN: a depth hole), or a bool mask (seen).
         self.view_check = view_check
 
     @property
@@ -169,15 +171,21 @@ class Docker:
 
     def _make_plan(self, xyz: np.ndarray, pose: int) -> Plan:
         reachable = self.moves.reachable_from(pose)
-        confirmed = None
+        confirmed = unknown = None
         if self.view_check is not None:
             # Only poses near the point are worth a look at their frames.
             dist = np.hypot(*(self.pose_graph.position_xy_m - xyz[None, :2]).T)
             near = np.flatnonzero(reachable & (dist <= self.config.view_check_radius_m))
+            states = np.asarray(self.view_check(xyz, near))
             confirmed = np.zeros(self.pose_graph.n_poses, dtype=bool)
-            confirmed[near[self.view_check(xyz, near)]] = True
+            unknown = np.zeros(self.pose_graph.n_poses, dtype=bool)
+            if states.dtype == bool:  # a yes/no check has no "unknown"
+                confirmed[near[states]] = True
+            else:
+                confirmed[near[states == SEEN]] = True
+                unknown[near[states == UNKNOWN]] = True
         choice = choose_destination_detailed(
-            xyz, self.pose_graph, self.visibility, self.grid_spec, self.config, admissible=reachable, confirmed=confirmed
+            xyz, self.pose_graph, self.visibility, self.grid_spec, self.config, admissible=reachable, confirmed=confirmed, unknown=unknown
         )
         steps = self.moves.path(pose, choice.pose)
         assert steps is not None  # the destination was chosen among reachable poses

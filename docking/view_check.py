@@ -5,6 +5,15 @@ a target's cell while a counter hides the object itself. AVD captured a depth fr
 so a candidate destination can be checked directly: project the point into the pose's camera; it
 is seen if it falls inside the image and the depth there is not much nearer than the point
 (nothing in front of it). Pure numpy; frames are read through a caller-supplied loader.
+
+A real depth camera leaves holes (Kinect v2: nothing nearer than 0.5 m, dark or glossy surfaces,
+depth edges; `mapping.synthetic.sensors`), so a frame has three answers, not two
+(`depth_view_states`): `SEEN` (a reading at the point's depth or beyond), `HIDDEN` (readings, all
+nearer: something stands in front) and `UNKNOWN` (no reading at all where the point projects: the
+frame says nothing either way). Counting a hole as "not seen" rejected the very views a docking
+destination wants: an object 0.4 m ahead is always a hole to a Kinect, while a pose turned 20
+degrees away reads the wall beside it and "confirms" (on the easy synthetic kinect scene, single-
+detection docking landed in the success set 0.61 of the time instead of 0.98 with ideal depth).
 """
 
 from __future__ import annotations
@@ -25,6 +34,10 @@ def project_point(xyz_world: np.ndarray, T_world_cam: np.ndarray, intrinsics: Ca
     return intrinsics.fx * p[0] / p[2] + intrinsics.cx, intrinsics.fy * p[1] / p[2] + intrinsics.cy, float(p[2])
 
 
+#: `depth_view_states`' answers.
+SEEN, HIDDEN, UNKNOWN = 1, 0, -1
+
+
 def depth_confirms_view(
     xyz_world: np.ndarray,
     candidates: np.ndarray,
@@ -35,7 +48,25 @@ def depth_confirms_view(
     window_px: int = 2,
     extent_m: float = 0.05,
 ) -> np.ndarray:
-    """bool (len(candidates),): whether each candidate pose's depth frame shows the point.
+    """bool (len(candidates),): whether each candidate pose's depth frame shows the point
+    (`depth_view_states` is `SEEN`; a hole is not a confirmation)."""
+    states = depth_view_states(xyz_world, candidates, camera_poses, intrinsics, load_depth_m, tolerance_m, window_px, extent_m)
+    return states == SEEN
+
+
+def depth_view_states(
+    xyz_world: np.ndarray,
+    candidates: np.ndarray,
+    camera_poses: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    load_depth_m: Callable[[int], np.ndarray | None],
+    tolerance_m: float = 0.15,
+    window_px: int = 2,
+    extent_m: float = 0.05,
+) -> np.ndarray:
+    """int8 (len(candidates),): what each candidate pose's depth frame says about the point:
+    `SEEN`, `HIDDEN` (also: behind the camera, outside the image) or `UNKNOWN` (it projects
+    into the image but the window there has no reading, or the pose has no depth frame).
 
     Args:
         xyz_world: (3,) world point, metres.
@@ -53,7 +84,7 @@ def depth_confirms_view(
             object's nearest surface point seen from another pose, so without this slack an
             object at the bottom edge of a frame (objects on the floor, seen from afar) is lost.
     """
-    out = np.zeros(len(candidates), dtype=bool)
+    out = np.full(len(candidates), HIDDEN, dtype=np.int8)
     for k, pose in enumerate(np.asarray(candidates, dtype=np.int64)):
         u, v, z = project_point(xyz_world, camera_poses[pose], intrinsics)
         if not z > 0:
@@ -65,23 +96,28 @@ def depth_confirms_view(
         v = min(max(v, 0.0), intrinsics.height - 1.0)
         depth = load_depth_m(int(pose))
         if depth is None:
+            out[k] = UNKNOWN
             continue
         sy, sx = depth.shape[0] / intrinsics.height, depth.shape[1] / intrinsics.width
         r, c = int(v * sy), int(u * sx)
         win = depth[max(0, r - window_px) : r + window_px + 1, max(0, c - window_px) : c + window_px + 1]
         valid = win[win > 0]
-        # Missing depth (0) says nothing either way: only a reading can confirm.
-        out[k] = valid.size > 0 and float(valid.max()) >= z - tolerance_m
+        # Missing depth (0) says nothing either way: only a reading can confirm or contradict.
+        if valid.size == 0:
+            out[k] = UNKNOWN
+        else:
+            out[k] = SEEN if float(valid.max()) >= z - tolerance_m else HIDDEN
     return out
 
 
 def depth_view_check(
     camera_poses: np.ndarray, intrinsics: CameraIntrinsics, load_depth_m: Callable[[int], np.ndarray | None]
 ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """A `docking.docker.Docker` view check, ``(xyz, candidate poses) -> bool mask``, over the
-    poses' depth frames (`camera_poses`: float (N, 4, 4) ``T_world_cam`` in pose order)."""
+    """A `docking.docker.Docker` view check, ``(xyz, candidate poses) -> int8 states``
+    (`depth_view_states`), over the poses' depth frames (`camera_poses`: float (N, 4, 4)
+    ``T_world_cam`` in pose order)."""
 
     def check(xyz_world: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-        return depth_confirms_view(xyz_world, candidates, camera_poses, intrinsics, load_depth_m)
+        return depth_view_states(xyz_world, candidates, camera_poses, intrinsics, load_depth_m)
 
     return check
