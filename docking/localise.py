@@ -334,10 +334,11 @@ def localise_from_bearing_and_size(
     One frame without depth gives a bearing but no range. A pinhole camera sees an object of
     height H at distance z as ``fy * H / z`` pixels tall, so ``z = fy * H / box_height``, with H
     a typical object height. The point is kept in front of the first OCCLUSION cell on the ray
-    (nothing is seen through a wall) and within `max_range_m`. On the three real AVD test scenes
-    this guess lies 0.46-0.64 m (median) from where all of an object's boxes triangulate, against
-    0.58-1.97 m for the first candidate cell along the ray (`localise_from_bearing`), which stops
-    at the edge of a pose-graph map's free space.
+    (nothing is seen through a wall), out of EMPTY cells (moved along the ray to the first cell
+    that is not free space, `_out_of_free_space`) and within `max_range_m`. On the three real AVD
+    test scenes this guess (before the free-space rule) lay 0.46-0.64 m (median) from where all
+    of an object's boxes triangulate, against 0.58-1.97 m for the first candidate cell along the
+    ray (`localise_from_bearing`), which stops at the edge of a pose-graph map's free space.
     """
     T = np.asarray(T_world_cam, dtype=np.float64)
     d = bearing_ray_world(box, intrinsics, T)
@@ -349,4 +350,22 @@ def localise_from_bearing_and_size(
     wall = localise_from_bearing(box, intrinsics, T, grid, max_range_m, stop_at=(Label.OCCLUSION,))
     if wall is not None:
         t = min(t, max(math.hypot(wall[0] - T[0, 3], wall[1] - T[1, 3]) - grid.spec.cell_size_m, 0.0))
-    return T[:3, 3] + d / horiz * t
+    return T[:3, 3] + d / horiz * _out_of_free_space(T[:3, 3], d / horiz, t, grid, max_range_m)
+
+
+def _out_of_free_space(origin_m: np.ndarray, step_m: np.ndarray, t: float, grid: LabelledGrid, max_range_m: float) -> float:
+    """The horizontal distance along the ray ``origin_m + step_m * t`` (`step_m`: world direction per
+    horizontal metre) of the first point at or beyond `t` that is not in an EMPTY cell (where the
+    agent may stand, so no object can be), sampled every half cell; `t` itself if that point is
+    not EMPTY, `max_range_m` at most. Short boxes (an object partly hidden, or smaller than the
+    typical height) put the guess too far; tall ones too near, often onto the floor the agent
+    stands on: on the hard synthetic kinect scene 58 of 160 depth-less guesses fell in EMPTY
+    cells, 1.76 m from the object (median)."""
+    spec, half = grid.spec, grid.spec.cell_size_m / 2.0
+    s = float(t)
+    while s <= max_range_m:
+        rc = spec.world_to_cell((origin_m + step_m * s)[:2])
+        if not bool(spec.contains(rc)) or grid.labels[rc[0], rc[1]] != Label.EMPTY:
+            return min(s, max_range_m)
+        s += half
+    return float(t)

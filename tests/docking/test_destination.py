@@ -80,3 +80,39 @@ def test_low_target_needs_a_pose_that_has_it_in_the_vertical_view():
     # Nothing in view at all: fall back to the 2-D rule.
     blind = DestinationConfig(vertical_fov_rad=math.radians(10))
     assert choose_destination_detailed(floor, G, vis, SPEC, blind).rule == "sees-and-faces"
+
+
+def test_unknown_depth_counts_as_confirmed_where_the_cache_sees():
+    """A pose whose depth frame has a hole at the point is confirmed by the 2-D cache; a pose the
+    cache does not see is not, and a hidden pose (neither mask) is not."""
+    vis = _visibility({TARGET_CELL: [0, 4, 8], OTHER_CELL: [1]})
+    target = np.array([3.25, 0.25, 0.6])
+    confirmed = np.zeros(G.n_poses, dtype=bool)
+    confirmed[0] = True  # the farthest seeing pose has a reading
+    unknown = np.zeros(G.n_poses, dtype=bool)
+    unknown[[4, 12]] = True  # 4: a hole, seen by the cache; 12: a hole, not seen by it
+    without = choose_destination_detailed(target, G, vis, SPEC, confirmed=confirmed)
+    assert (without.pose, without.rule) == (0, "depth-confirmed")
+    choice = choose_destination_detailed(target, G, vis, SPEC, confirmed=confirmed, unknown=unknown)
+    assert (choice.pose, choice.rule) == (4, "depth-confirmed")
+
+
+def test_views_of_one_spot_tie_on_distance_so_the_heading_decides():
+    """COLMAP-like noise moves the views of one spot a few millimetres apart; the view facing the
+    target must still beat one turned away that happens to be 3 mm nearer."""
+    from tests.docking.graphs import lattice_graph as lattice
+
+    g = lattice(5, 1, spacing_m=0.5, origin=(0.25, 0.25), n_headings=12)
+    heading = g.heading_rad.copy()
+    pos = g.position_xy_m.copy()
+    # position 4 (x = 2.25): view 0 faces +x exactly; view 1 (30 degrees) is 3 mm nearer the target
+    pos[4 * 12 + 1, 0] += 0.003
+    noisy = type(g)(g.image_names, pos, g.camera_z_m, heading, g.next_pose, g.position_id)
+    spec = GridSpec((0.0, 0.0), 0.5, (2, 8))
+    cells = [int(spec.flat_index(np.array(TARGET_CELL)))]
+    dense = np.zeros((g.n_poses, 1), dtype=bool)
+    dense[[4 * 12, 4 * 12 + 1], 0] = True
+    vis = VisibilityCache.from_dense(np.array(cells), dense)
+    cfg = DestinationConfig(max_heading_error_rad=math.radians(35.0))
+    choice = choose_destination_detailed(np.array([3.25, 0.25]), noisy, vis, spec, cfg)
+    assert choice.pose == 4 * 12

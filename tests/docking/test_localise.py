@@ -144,3 +144,21 @@ def test_bearing_and_size_range_and_wall_cap():
     walled[:, 20] = Label.OCCLUSION  # a wall at x in [1.0, 1.1)
     q = localise_from_bearing_and_size(box, K, T, LabelledGrid(spec, walled))
     assert 0.8 <= q[0] < 1.0
+
+
+def test_bearing_and_size_guess_leaves_free_space():
+    """A box-height guess that falls where the agent may stand (EMPTY) moves along the bearing to
+    the first cell that is not free space; one already on a candidate cell stays."""
+    from docking.localise import localise_from_bearing_and_size
+
+    K = CameraIntrinsics(640, 480, 1000.0, 1000.0, 319.5, 239.5)
+    T = T_world_cam(0.0, 0.0, 0.0, 0.0)
+    box = (309, 189, 330, 288)  # 100 px tall: 2 m for a 0.2 m object
+    spec = GridSpec((-1.0, -1.0), 0.1, (20, 60))
+    labels = np.full(spec.shape, np.uint8(Label.EMPTY))
+    labels[:, 35:] = Label.CANDIDATE  # free space up to x = 2.5 m, then a table
+    p = localise_from_bearing_and_size(box, K, T, LabelledGrid(spec, labels))
+    assert 2.5 <= p[0] <= 2.56 and abs(p[1]) < 0.02
+    labels[:, 25:] = Label.CANDIDATE  # the table starts at x = 1.5 m: the guess stays at 2 m
+    q = localise_from_bearing_and_size(box, K, T, LabelledGrid(spec, labels))
+    assert q[0] == pytest.approx(2.0, abs=0.02)

@@ -45,3 +45,20 @@ def test_point_behind_or_far_outside_is_not_seen_but_edge_slack_counts():
     below = 1.0 - (90.5 + 2.0) * 2.0 / 178.0
     just_below = depth_confirms_view(np.array([2.0, 0.0, below]), np.array([0]), poses, K, depth.get)
     assert not behind[0] and not far_left[0] and just_below[0]
+
+
+def test_a_hole_is_unknown_not_hidden():
+    """Three answers: a reading at the point's depth (seen), only nearer readings (hidden), no
+    reading in the window (unknown: a Kinect hole says nothing), and a pose without a frame."""
+    from docking.view_check import HIDDEN, SEEN, UNKNOWN, depth_view_states
+
+    poses = np.stack([_camera_looking_along_x(0.0)] * 5)
+    holey = np.full((180, 320), 2.0, np.float32)
+    holey[80:100, 150:170] = 0.0  # a hole around the projection (u, v) = (159.5, 89.5)
+    half = np.full((180, 320), 1.0, np.float32)
+    half[:, 160:] = 0.0  # the window reads only something 1 m nearer, and holes
+    frames = {0: np.full((180, 320), 2.0, np.float32), 1: np.full((180, 320), 1.0, np.float32), 2: holey, 3: half}
+    states = depth_view_states(np.array([2.0, 0.0, 1.0]), np.arange(5), poses, K, frames.get)
+    assert states.tolist() == [SEEN, HIDDEN, UNKNOWN, HIDDEN, UNKNOWN]
+    # the yes/no answer counts only a reading as a confirmation
+    assert depth_confirms_view(np.array([2.0, 0.0, 1.0]), np.arange(5), poses, K, frames.get).tolist() == [True, False, False, False, False]
