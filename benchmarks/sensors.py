@@ -121,8 +121,11 @@ NO_VIEW_CHECK = 'docking_overrides=["view_check_radius_m=0"]'
 def pomp_eval(bundle: Path, report: Path, episodes: int, seed: int, workers: int, overrides: tuple[str, ...] = ()) -> dict:
     """SR / APL / ASPPL of POMP under the avdb protocol with the gt detector (`pomp-eval`); `episodes`
     0 runs every start of the protocol."""
+    # The checkout's own venv, else the one running this script (a git worktree sharing a venv).
+    exe = ROOT / ".venv" / "bin" / "pomp-eval"
+    exe = exe if exe.is_file() else Path(sys.executable).parent / "pomp-eval"
     cmd = [
-        str(ROOT / ".venv" / "bin" / "pomp-eval"), str(bundle), "--protocol", "avdb", "--methods", "pomp",
+        str(exe), str(bundle), "--protocol", "avdb", "--methods", "pomp",
         "--seed", str(seed), "--workers", str(workers), "--no-rrd", "--no-progress", "--restart", "-o", str(report),
     ]
     cmd += ["--episodes", str(episodes)] if episodes > 0 else []
