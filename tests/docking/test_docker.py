@@ -93,3 +93,22 @@ def test_accessors_for_logging():
     np.testing.assert_allclose(d.destination_xy_m, G.position_xy_m[8])
     np.testing.assert_allclose(d.path_xy_m(4), G.position_xy_m[[4, 8]])
     assert d.path_xy_m(17).shape == (2, 2)  # off the plan: straight to the destination
+
+
+def test_view_check_states_a_hole_falls_back_to_the_cache_a_bool_mask_still_works():
+    """The closest seeing pose 8 has a depth hole (UNKNOWN): it stays the destination; marked
+    HIDDEN, the confirmed pose 4 wins; a yes/no check (bool) has no holes: confirming only 4
+    picks 4, confirming nothing leaves the 2-D rule (8)."""
+    from docking.view_check import HIDDEN, SEEN, UNKNOWN
+
+    def states_with(pose8: int):
+        return lambda xyz, cand: np.array([SEEN if p == 4 else (pose8 if p == 8 else HIDDEN) for p in cand], dtype=np.int8)
+
+    hole = Docker(G, VIS, SPEC, replan=True, view_check=states_with(UNKNOWN))
+    assert hole.on_detection(A, 0).destination == 8 and hole.plan.choice.rule == "depth-confirmed"
+    hidden = Docker(G, VIS, SPEC, replan=True, view_check=states_with(HIDDEN))
+    assert hidden.on_detection(A, 0).destination == 4
+    yes_no = Docker(G, VIS, SPEC, replan=True, view_check=lambda xyz, cand: np.asarray(cand) == 4)
+    assert yes_no.on_detection(A, 0).destination == 4
+    none = Docker(G, VIS, SPEC, replan=True, view_check=lambda xyz, cand: np.zeros(len(cand), dtype=bool))
+    assert none.on_detection(A, 0).destination == 8 and none.plan.choice.rule == "in-view"
