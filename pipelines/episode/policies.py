@@ -234,6 +234,7 @@ class VerifiedSearchThenDock(SearchThenDock):
         self.cfg = ctx.planner.verification
         self.hypotheses = Hypotheses(self.cfg)
         self._localisers: dict[int, TargetLocaliser] = {}
+        self._depth_read: set[int] = set()  # hypotheses whose point came from depth at least once
         self._committed: Hypothesis | None = None
         self._agreeing: set[int] = set()  # hypotheses this frame backs
         self._fresh: set[int] = set()  # of them, those this frame added support to
@@ -276,8 +277,11 @@ class VerifiedSearchThenDock(SearchThenDock):
             if pose in h.support:
                 continue  # a frame seen again adds nothing (AVD's frames are fixed): no re-localisation
             found = self._localisers.setdefault(h.id, self.new_localiser()).localise(image, T, box)
-            if found is not None:
+            # A bearing-only guess (a box in the depth camera's blind strip) never replaces a depth reading.
+            if found is not None and (found.from_depth or h.id not in self._depth_read):
                 h.xyz_m = found.xyz_m
+                if found.from_depth:
+                    self._depth_read.add(h.id)
             h.support.add(pose)
             h.unseen.discard(pose)
             h.last_step = step
