@@ -131,15 +131,19 @@ class Docker:
         """True once a plan exists (the episode is docking, no longer exploring)."""
         return self.plan is not None
 
-    def on_detection(self, xyz: np.ndarray | None, pose: int) -> Plan | None:
+    def on_detection(self, xyz: np.ndarray | None, pose: int, refined: bool = False) -> Plan | None:
         """Handle a detection at `pose` localised at world `xyz` (None: localisation failed).
 
+        `refined`: the point is a better kind of estimate than the plan's (a first depth reading
+        after bearing-only guesses), so it re-plans (with replanning) however little it moved:
+        `DestinationConfig.replan_min_shift_m` is there against the jitter of like estimates, and
+        kept a destination picked from a box-height guess 0.2 m off.
         Returns the plan in force afterwards (None if there is still none).
         """
         if xyz is None or not self.accepts_detections:
             return self.plan
         xyz = np.asarray(xyz, dtype=np.float64)
-        if self.plan is not None and np.linalg.norm(xyz - self.plan.target_xyz) < self.config.replan_min_shift_m:
+        if self.plan is not None and not refined and np.linalg.norm(xyz - self.plan.target_xyz) < self.config.replan_min_shift_m:
             return self.plan
         return self._make_plan(xyz, int(pose))
 

@@ -238,6 +238,7 @@ class VerifiedSearchThenDock(SearchThenDock):
         self._committed: Hypothesis | None = None
         self._agreeing: set[int] = set()  # hypotheses this frame backs
         self._fresh: set[int] = set()  # of them, those this frame added support to
+        self._refined: set[int] = set()
         self._event: str | None = None
         self._step = 0
         self._final = False  # docking toward the last guess: stop at its destination whatever is there
@@ -272,6 +273,7 @@ class VerifiedSearchThenDock(SearchThenDock):
                 boxes.append(det.box)
         backed: set[int] = set()
         self._fresh = set()
+        self._refined = set()  # hypotheses whose first depth reading is this frame's
         for h, box in zip(self.hypotheses.assign(probes, self._max_range_m), boxes):
             backed.add(h.id)
             if pose in h.support:
@@ -280,8 +282,9 @@ class VerifiedSearchThenDock(SearchThenDock):
             # A bearing-only guess (a box in the depth camera's blind strip) never replaces a depth reading.
             if found is not None and (found.from_depth or h.id not in self._depth_read):
                 h.xyz_m = found.xyz_m
-                if found.from_depth:
+                if found.from_depth and h.id not in self._depth_read:
                     self._depth_read.add(h.id)
+                    self._refined.add(h.id)
             h.support.add(pose)
             h.unseen.discard(pose)
             h.last_step = step
@@ -314,7 +317,7 @@ class VerifiedSearchThenDock(SearchThenDock):
             self._committed, self._docker = best, self.new_docker(frozenset(best.tried))
         elif best.id not in self._fresh or not self._docker.accepts_detections:
             return None
-        self._docker.on_detection(best.xyz_m, pose)
+        self._docker.on_detection(best.xyz_m, pose, refined=best.id in self._refined)
         return best.xyz_m
 
     def decide(self, pose: int, at_end: bool) -> Decision:

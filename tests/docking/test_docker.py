@@ -112,3 +112,22 @@ def test_view_check_states_a_hole_falls_back_to_the_cache_a_bool_mask_still_work
     assert yes_no.on_detection(A, 0).destination == 4
     none = Docker(G, VIS, SPEC, replan=True, view_check=lambda xyz, cand: np.zeros(len(cand), dtype=bool))
     assert none.on_detection(A, 0).destination == 8 and none.plan.choice.rule == "in-view"
+
+
+def test_a_refined_estimate_replans_however_little_it_moved():
+    """A shift under `replan_min_shift_m` keeps the plan, unless the caller says the new point is a
+    better kind of estimate (a first depth reading after a box-height guess)."""
+    guess = A.copy()
+    moved = A + np.array([-0.1, 0.0, 0.0])  # 0.1 m: under the 0.3 m threshold
+    kept = Docker(G, VIS, SPEC, replan=True)
+    kept.on_detection(guess, 0)
+    kept.on_detection(moved, 0)
+    assert len(kept.history) == 1
+    refined = Docker(G, VIS, SPEC, replan=True)
+    refined.on_detection(guess, 0)
+    refined.on_detection(moved, 0, refined=True)
+    assert len(refined.history) == 2 and np.allclose(refined.plan.target_xyz, moved)
+    partial = Docker(G, VIS, SPEC, replan=False)
+    partial.on_detection(guess, 0)
+    partial.on_detection(moved, 0, refined=True)
+    assert len(partial.history) == 1  # partial-pomp never re-plans
