@@ -234,11 +234,11 @@ class VerifiedSearchThenDock(SearchThenDock):
         self.cfg = ctx.planner.verification
         self.hypotheses = Hypotheses(self.cfg)
         self._localisers: dict[int, TargetLocaliser] = {}
-        self._depth_read: set[int] = set()  # hypotheses whose point came from depth at least once
+        self._depth_read: set[int] = set()  # read from depth once: a bearing-only guess no longer moves them
+        self._refined: set[int] = set()  # of them, those first read from depth in this frame
         self._committed: Hypothesis | None = None
         self._agreeing: set[int] = set()  # hypotheses this frame backs
         self._fresh: set[int] = set()  # of them, those this frame added support to
-        self._refined: set[int] = set()
         self._event: str | None = None
         self._step = 0
         self._final = False  # docking toward the last guess: stop at its destination whatever is there
@@ -272,14 +272,12 @@ class VerifiedSearchThenDock(SearchThenDock):
                 probes.append(Probe(one.xyz_m, T[:3, 3].copy(), bearing_ray_world(det.box, intrinsics, T), one.estimate in BEARING_ONLY))
                 boxes.append(det.box)
         backed: set[int] = set()
-        self._fresh = set()
-        self._refined = set()  # hypotheses whose first depth reading is this frame's
+        self._fresh, self._refined = set(), set()
         for h, box in zip(self.hypotheses.assign(probes, self._max_range_m), boxes):
             backed.add(h.id)
             if pose in h.support:
                 continue  # a frame seen again adds nothing (AVD's frames are fixed): no re-localisation
             found = self._localisers.setdefault(h.id, self.new_localiser()).localise(image, T, box)
-            # A bearing-only guess (a box in the depth camera's blind strip) never replaces a depth reading.
             if found is not None and (found.from_depth or h.id not in self._depth_read):
                 h.xyz_m = found.xyz_m
                 if found.from_depth and h.id not in self._depth_read:
