@@ -15,7 +15,8 @@ For a detection box in the frame of a pose, in order:
    episode cross (`triangulate_bearings`; needs two rays spread by 10 degrees or more);
 3. ``box-height``: along this bearing, at the distance the box height implies for an object of
    typical height, kept in front of the first wall the bearing meets on the grid (the wall cast,
-   `localise_from_bearing`), within the visibility range (`localise_from_bearing_and_size`).
+   `localise_from_bearing`) and out of the grid's free space, within the visibility range
+   (`localise_from_bearing_and_size`).
 
 Frames: world z up, metres; ``T_world_cam`` maps camera points to the world.
 """
