@@ -60,10 +60,13 @@ class DestinationConfig:
     localised point (the object's nearest surface point) just in view: the closest such pose
     gives the largest box (on the tiny synthetic scene it lands in AVDB's destination set from
     every detecting frame; 2 degrees already loses some)."""
-    replan_min_shift_m: float = 0.3
+    replan_min_shift_m: float = 0.2
     """With replanning, a new localisation closer than this to the plan's target keeps the plan,
     metres: views from successive poses localise the same object a few centimetres apart, and
-    re-picking the destination for each would make the agent oscillate between neighbours."""
+    re-picking the destination for each would make the agent oscillate between neighbours. With
+    Kinect-like depth and COLMAP-like poses the first estimate is often 0.2-0.3 m off; 0.3 kept
+    those plans (synthetic kinect scenes, seeds 0-2: SR +0.02 on easy, +0.05 on hard, medium
+    unchanged; ideal-sensor scenes identical at 0.2 and 0.3)."""
     view_check_radius_m: float = 2.5
     """Poses within this distance of the target point are checked against their depth frames
     (when the episode supplies a view check), metres."""

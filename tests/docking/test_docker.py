@@ -118,7 +118,7 @@ def test_a_refined_estimate_replans_however_little_it_moved():
     """A shift under `replan_min_shift_m` keeps the plan, unless the caller says the new point is a
     better kind of estimate (a first depth reading after a box-height guess)."""
     guess = A.copy()
-    moved = A + np.array([-0.1, 0.0, 0.0])  # 0.1 m: under the 0.3 m threshold
+    moved = A + np.array([-0.1, 0.0, 0.0])  # 0.1 m: under the 0.2 m threshold
     kept = Docker(G, VIS, SPEC, replan=True)
     kept.on_detection(guess, 0)
     kept.on_detection(moved, 0)
