@@ -67,6 +67,15 @@ class DestinationConfig:
     Kinect-like depth and COLMAP-like poses the first estimate is often 0.2-0.3 m off; 0.3 kept
     those plans (synthetic kinect scenes, seeds 0-2: SR +0.02 on easy, +0.05 on hard, medium
     unchanged; ideal-sensor scenes identical at 0.2 and 0.3)."""
+    same_spot_m: float = 0.02
+    """The views of one position (`PoseGraph.position_id`) whose camera centres all lie within
+    this of their mean are one spot, ranked by the mean's distance, metres. COLMAP-like pose
+    noise moves them millimetres apart (`mapping.synthetic.pose_noise`), and ranked by their own
+    centres a view turned 19 degrees away beat the one facing the target 3 mm farther
+    (single-detection docking on the easy kinect scene: 0.70 of boxes in the success set, 0.85
+    ranked by the spot). Real AVD's views of a spot are about 6 cm apart (the camera is off the
+    turning axis), so there the nearer view is nearer: ranked by the mean for every position,
+    POMP's SR on Home_003_2 (EAT, default success set) fell from 0.55 to 0.06."""
     view_check_radius_m: float = 2.5
     """Poses within this distance of the target point are checked against their depth frames
     (when the episode supplies a view check), metres."""
@@ -116,13 +125,19 @@ def poses_seeing_column(visibility: VisibilityCache, column: int) -> np.ndarray:
     return np.unique(rows[visibility.indices == column]).astype(np.int64)
 
 
-def _position_distance(xy: np.ndarray, pose_graph: PoseGraph) -> np.ndarray:
-    """float64 (N,) x-y distance from each pose's position (mean camera centre of the poses sharing
-    its `PoseGraph.position_id`) to `xy`, metres."""
+def _position_distance(xy: np.ndarray, pose_graph: PoseGraph, same_spot_m: float) -> np.ndarray:
+    """float64 (N,) x-y distance from each pose to `xy`, metres: from its position's centre (the
+    mean camera centre of the poses sharing its `PoseGraph.position_id`) when every view of that
+    position lies within `same_spot_m` of it, else from its own camera centre."""
     pid = np.asarray(pose_graph.position_id, dtype=np.int64)
+    own = pose_graph.position_xy_m
     count = np.bincount(pid).astype(np.float64)
-    centre = np.stack([np.bincount(pid, pose_graph.position_xy_m[:, k]) for k in (0, 1)], axis=1) / np.maximum(count, 1.0)[:, None]
-    return np.hypot(*(centre[pid] - xy[None, :]).T)
+    centre = np.stack([np.bincount(pid, own[:, k]) for k in (0, 1)], axis=1) / np.maximum(count, 1.0)[:, None]
+    off = np.hypot(*(own - centre[pid]).T)
+    spread = np.zeros(len(count))
+    np.maximum.at(spread, pid, off)
+    where = np.where((spread[pid] <= same_spot_m)[:, None], centre[pid], own)
+    return np.hypot(*(where - xy[None, :]).T)
 
 
 def choose_destination_detailed(
@@ -184,10 +199,9 @@ def choose_destination_detailed(
         return int(cand[order[0]])
 
     # Poses are ranked by the distance of their *position* (the mean camera centre of the views of
-    # one spot), at millimetre resolution: the views of a spot then tie and the heading decides.
-    # With each view's own centre, COLMAP-like pose noise (millimetres between the views of a
-    # spot) picked a view turned 19 degrees away over the one facing the target 3 mm farther.
-    dist_mm = np.rint(_position_distance(xy, pose_graph) * 1000.0)
+    # one spot, `DestinationConfig.same_spot_m`), at millimetre resolution: the views of a spot
+    # then tie and the heading decides.
+    dist_mm = np.rint(_position_distance(xy, pose_graph, config.same_spot_m) * 1000.0)
     sure = np.zeros(n, dtype=bool) if confirmed is None else np.asarray(confirmed, dtype=bool)
     if confirmed is not None and unknown is not None:
         sure = sure | (np.asarray(unknown, dtype=bool) & seeing)

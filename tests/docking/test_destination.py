@@ -116,3 +116,8 @@ def test_views_of_one_spot_tie_on_distance_so_the_heading_decides():
     cfg = DestinationConfig(max_heading_error_rad=math.radians(35.0))
     choice = choose_destination_detailed(np.array([3.25, 0.25]), noisy, vis, spec, cfg)
     assert choice.pose == 4 * 12
+    # Real AVD: the camera is off the turning axis, views of a spot lie ~6 cm apart; the nearer
+    # view is truly nearer and wins (no mean over a spot that wide).
+    pos[4 * 12 + 1, 0] += 0.057
+    wide = type(g)(g.image_names, pos, g.camera_z_m, heading, g.next_pose, g.position_id)
+    assert choose_destination_detailed(np.array([3.25, 0.25]), wide, vis, spec, cfg).pose == 4 * 12 + 1
