@@ -15,7 +15,10 @@ Rule (the paper's "closest admissible pose that sees the target position, facing
    error, then lower index) is the destination.
    Before step 2, when the caller knows which poses really see the 3-D point (their depth frames
    show it, `docking.view_check`), the closest facing, in-view one of those wins: the 2-D cache
-   cannot see low furniture hiding an object.
+   cannot see low furniture hiding an object. A pose whose frame has no reading where the point
+   projects (a depth hole: `unknown`) counts as seeing it when the 2-D cache says so: a hole
+   neither confirms nor contradicts, and the closest views are the ones a Kinect cannot read
+   (nothing nearer than 0.5 m).
 3. Fallbacks, in order, when step 2 finds nothing: the same without the vertical test; the
    admissible seeing pose with the smallest heading error (ties: closer); else the closest
    admissible pose facing the target point; else the admissible pose with the smallest heading
@@ -57,10 +60,22 @@ class DestinationConfig:
     localised point (the object's nearest surface point) just in view: the closest such pose
     gives the largest box (on the tiny synthetic scene it lands in AVDB's destination set from
     every detecting frame; 2 degrees already loses some)."""
-    replan_min_shift_m: float = 0.3
+    replan_min_shift_m: float = 0.2
     """With replanning, a new localisation closer than this to the plan's target keeps the plan,
     metres: views from successive poses localise the same object a few centimetres apart, and
-    re-picking the destination for each would make the agent oscillate between neighbours."""
+    re-picking the destination for each would make the agent oscillate between neighbours. With
+    Kinect-like depth and COLMAP-like poses the first estimate is often 0.2-0.3 m off; 0.3 kept
+    those plans (synthetic kinect scenes, seeds 0-2: SR +0.02 on easy, +0.05 on hard, medium
+    unchanged; ideal-sensor scenes identical at 0.2 and 0.3)."""
+    same_spot_m: float = 0.02
+    """The views of one position (`PoseGraph.position_id`) whose camera centres all lie within
+    this of their mean are one spot, ranked by the mean's distance, metres. COLMAP-like pose
+    noise moves them millimetres apart (`mapping.synthetic.pose_noise`), and ranked by their own
+    centres a view turned 19 degrees away beat the one facing the target 3 mm farther
+    (single-detection docking on the easy kinect scene: 0.70 of boxes in the success set, 0.85
+    ranked by the spot). Real AVD's views of a spot are about 6 cm apart (the camera is off the
+    turning axis), so there the nearer view is nearer: ranked by the mean for every position,
+    POMP's SR on Home_003_2 (EAT, default success set) fell from 0.55 to 0.06."""
     view_check_radius_m: float = 2.5
     """Poses within this distance of the target point are checked against their depth frames
     (when the episode supplies a view check), metres."""
@@ -110,6 +125,21 @@ def poses_seeing_column(visibility: VisibilityCache, column: int) -> np.ndarray:
     return np.unique(rows[visibility.indices == column]).astype(np.int64)
 
 
+def _position_distance(xy: np.ndarray, pose_graph: PoseGraph, same_spot_m: float) -> np.ndarray:
+    """float64 (N,) x-y distance from each pose to `xy`, metres: from its position's centre (the
+    mean camera centre of the poses sharing its `PoseGraph.position_id`) when every view of that
+    position lies within `same_spot_m` of it, else from its own camera centre."""
+    pid = np.asarray(pose_graph.position_id, dtype=np.int64)
+    own = pose_graph.position_xy_m
+    count = np.bincount(pid).astype(np.float64)
+    centre = np.stack([np.bincount(pid, own[:, k]) for k in (0, 1)], axis=1) / np.maximum(count, 1.0)[:, None]
+    off = np.hypot(*(own - centre[pid]).T)
+    spread = np.zeros(len(count))
+    np.maximum.at(spread, pid, off)
+    where = np.where((spread[pid] <= same_spot_m)[:, None], centre[pid], own)
+    return np.hypot(*(where - xy[None, :]).T)
+
+
 def choose_destination_detailed(
     target_xy: np.ndarray,
     pose_graph: PoseGraph,
@@ -118,6 +148,7 @@ def choose_destination_detailed(
     config: DestinationConfig = DestinationConfig(),
     admissible: np.ndarray | None = None,
     confirmed: np.ndarray | None = None,
+    unknown: np.ndarray | None = None,
 ) -> DestinationChoice:
     """`choose_destination` with the reason; see the module docstring for the rule.
 
@@ -129,6 +160,9 @@ def choose_destination_detailed(
         confirmed: optional bool (N,) mask of poses known to really see the point (e.g. from
             their depth frames, `docking.view_check`); when given, the closest facing confirmed
             pose wins before the 2-D rules apply.
+        unknown: optional bool (N,) mask of poses whose depth frame says nothing about the point
+            (no reading where it projects); with `confirmed`, those the 2-D cache sees count as
+            confirmed.
     Raises:
         ValueError: no pose is admissible.
     """
@@ -164,9 +198,13 @@ def choose_destination_detailed(
         order = np.lexsort(tuple(k[cand] for k in reversed(keys)))
         return int(cand[order[0]])
 
-    # Distances compared at millimetre resolution so float noise never beats the heading tie-break.
-    dist_mm = np.rint(dist * 1000.0)
+    # Poses are ranked by the distance of their *position* (the mean camera centre of the views of
+    # one spot, `DestinationConfig.same_spot_m`), at millimetre resolution: the views of a spot
+    # then tie and the heading decides.
+    dist_mm = np.rint(_position_distance(xy, pose_graph, config.same_spot_m) * 1000.0)
     sure = np.zeros(n, dtype=bool) if confirmed is None else np.asarray(confirmed, dtype=bool)
+    if confirmed is not None and unknown is not None:
+        sure = sure | (np.asarray(unknown, dtype=bool) & seeing)
     for rule, mask, keys in (
         ("depth-confirmed", ok & sure & facing & in_view_v, (dist_mm, err, idx)),
         ("in-view", ok & seeing & facing & in_view_v, (dist_mm, err, idx)),
@@ -189,6 +227,7 @@ def choose_destination(
     config: DestinationConfig = DestinationConfig(),
     admissible: np.ndarray | None = None,
     confirmed: np.ndarray | None = None,
+    unknown: np.ndarray | None = None,
 ) -> int:
     """Destination pose index for a target at world `target_xy` (see the module docstring)."""
-    return choose_destination_detailed(target_xy, pose_graph, visibility, grid_spec, config, admissible, confirmed).pose
+    return choose_destination_detailed(target_xy, pose_graph, visibility, grid_spec, config, admissible, confirmed, unknown).pose

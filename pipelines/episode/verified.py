@@ -39,6 +39,8 @@ class VerifiedSearchThenDock(SearchThenDock):
         self.cfg = ctx.planner.verification
         self.hypotheses = Hypotheses(self.cfg)
         self._localisers: dict[int, TargetLocaliser] = {}
+        self._depth_read: set[int] = set()  # read from depth once: a bearing-only guess no longer moves them
+        self._refined: set[int] = set()  # of them, those first read from depth in this frame
         self._committed: Hypothesis | None = None
         self._agreeing: set[int] = set()  # hypotheses this frame backs
         self._fresh: set[int] = set()  # of them, those this frame added support to
@@ -77,14 +79,17 @@ class VerifiedSearchThenDock(SearchThenDock):
                 probes.append(Probe(one.xyz_m, T[:3, 3].copy(), bearing_ray_world(det.box, intrinsics, T), one.estimate in BEARING_ONLY))
                 boxes.append(det.box)
         backed: set[int] = set()
-        self._fresh = set()
+        self._fresh, self._refined = set(), set()
         for h, box in zip(self.hypotheses.assign(probes, self._max_range_m), boxes):
             backed.add(h.id)
             if pose in h.support:
                 continue  # a frame seen again adds nothing (AVD's frames are fixed): no re-localisation
             found = self._localisers.setdefault(h.id, self.new_localiser()).localise(image, T, box)
-            if found is not None:
+            if found is not None and (found.from_depth or h.id not in self._depth_read):
                 h.xyz_m = found.xyz_m
+                if found.from_depth and h.id not in self._depth_read:
+                    self._depth_read.add(h.id)
+                    self._refined.add(h.id)
             h.support.add(pose)
             h.unseen.discard(pose)
             h.last_step = step
@@ -117,7 +122,7 @@ class VerifiedSearchThenDock(SearchThenDock):
             self._committed, self._docker = best, self.new_docker(frozenset(best.tried))
         elif best.id not in self._fresh or not self._docker.accepts_detections:
             return None
-        self._docker.on_detection(best.xyz_m, pose)
+        self._docker.on_detection(best.xyz_m, pose, refined=best.id in self._refined)
         return best.xyz_m
 
     def decide(self, pose: int, at_end: bool) -> Decision:

@@ -93,3 +93,41 @@ def test_accessors_for_logging():
     np.testing.assert_allclose(d.destination_xy_m, G.position_xy_m[8])
     np.testing.assert_allclose(d.path_xy_m(4), G.position_xy_m[[4, 8]])
     assert d.path_xy_m(17).shape == (2, 2)  # off the plan: straight to the destination
+
+
+def test_view_check_states_a_hole_falls_back_to_the_cache_a_bool_mask_still_works():
+    """The closest seeing pose 8 has a depth hole (UNKNOWN): it stays the destination; marked
+    HIDDEN, the confirmed pose 4 wins; a yes/no check (bool) has no holes: confirming only 4
+    picks 4, confirming nothing leaves the 2-D rule (8)."""
+    from docking.view_check import HIDDEN, SEEN, UNKNOWN
+
+    def states_with(pose8: int):
+        return lambda xyz, cand: np.array([SEEN if p == 4 else (pose8 if p == 8 else HIDDEN) for p in cand], dtype=np.int8)
+
+    hole = Docker(G, VIS, SPEC, replan=True, view_check=states_with(UNKNOWN))
+    assert hole.on_detection(A, 0).destination == 8 and hole.plan.choice.rule == "depth-confirmed"
+    hidden = Docker(G, VIS, SPEC, replan=True, view_check=states_with(HIDDEN))
+    assert hidden.on_detection(A, 0).destination == 4
+    yes_no = Docker(G, VIS, SPEC, replan=True, view_check=lambda xyz, cand: np.asarray(cand) == 4)
+    assert yes_no.on_detection(A, 0).destination == 4
+    none = Docker(G, VIS, SPEC, replan=True, view_check=lambda xyz, cand: np.zeros(len(cand), dtype=bool))
+    assert none.on_detection(A, 0).destination == 8 and none.plan.choice.rule == "in-view"
+
+
+def test_a_refined_estimate_replans_however_little_it_moved():
+    """A shift under `replan_min_shift_m` keeps the plan, unless the caller says the new point is a
+    better kind of estimate (a first depth reading after a box-height guess)."""
+    guess = A.copy()
+    moved = A + np.array([-0.1, 0.0, 0.0])  # 0.1 m: under the 0.2 m threshold
+    kept = Docker(G, VIS, SPEC, replan=True)
+    kept.on_detection(guess, 0)
+    kept.on_detection(moved, 0)
+    assert len(kept.history) == 1
+    refined = Docker(G, VIS, SPEC, replan=True)
+    refined.on_detection(guess, 0)
+    refined.on_detection(moved, 0, refined=True)
+    assert len(refined.history) == 2 and np.allclose(refined.plan.target_xyz, moved)
+    partial = Docker(G, VIS, SPEC, replan=False)
+    partial.on_detection(guess, 0)
+    partial.on_detection(moved, 0, refined=True)
+    assert len(partial.history) == 1  # partial-pomp never re-plans
