@@ -10,7 +10,7 @@ from docking.localiser import Localisation
 from mapping.avd import load_scene
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
-from pipelines.episode.policies import VerifiedSearchThenDock
+from pipelines.episode.verified import VerifiedSearchThenDock
 from pipelines.episode.spec import EpisodeSpec
 
 TARGET = "tapatio_hot_sauce"
