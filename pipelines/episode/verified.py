@@ -187,7 +187,7 @@ class VerifiedSearchThenDock(SearchThenDock):
         explored = self._explored(h)
         if not explored and (margin is None or left > LAST_GUESS_WINDOW):
             return False
-        docker = self.new_docker()
+        docker = self.new_docker(frozenset(h.tried))  # a destination not already tried for it
         plan = docker.on_detection(h.xyz_m, pose)
         if plan is None or (not explored and len(plan.steps) + (margin or 0) < left):
             return False
