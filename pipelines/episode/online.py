@@ -7,6 +7,13 @@ state space and the per-step planner are `planning.online` (the rule is document
 is `pomp`'s, on the map known so far: the localiser caps bearings at the known walls, destinations
 are known poses judged by their predicted views, paths run over known moves, and the plan is
 remade whenever the map has grown since it was made.
+
+A target detected from afar usually has no good destination among the known poses yet, so docking
+first *explores toward it* (`OnlineSearchThenDock._approach`): until the destination is within
+`ACCEPT_SLACK_M` of the nearest distance the target stays in view from, the agent walks to the
+frontier pose (known, not yet stood on) that is cheapest by moves plus geodesic distance, on its own
+map, to the target's viewing region (`docking.frontier`: free-space assumption, furniture and
+walls impassable, moves found blocked learnt as obstacles).
 """
 
 from __future__ import annotations
@@ -17,9 +24,11 @@ from collections.abc import Callable
 import numpy as np
 
 from docking.docker import Docker
+from docking.frontier import blocked_move_cells, frontier_cost, geodesic_from_target
 from docking.localiser import TargetLocaliser
 from docking.path import MoveGraph
 from mapping.online_map import OnlineMap
+from mapping.posegraph import ACTION_NAMES, BLOCKED
 from mapping.visibility import VisibilityCache
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
@@ -27,16 +36,14 @@ from pipelines.episode.policies import STOP, Decision
 from planning.online import GrowingBelief, plan_known
 
 
-#: A known pose must be this much closer to the target than the docking destination to be worth approaching, metres.
-APPROACH_GAIN_M = 0.1
-#: Views of the current spot whose forward move heads within this of the target are probed when nothing nearer is known, radians.
-PROBE_MAX_ERROR_RAD = np.pi / 4
-#: A destination farther than this beyond the vertical-view limit is worth a detour to beat, metres.
-DETOUR_SLACK_M = 1.0
-#: Each move of a detour counts as this much distance to the target, metres.
-DETOUR_MOVE_COST_M = 0.3
-#: Detour moves allowed in one episode, moves.
-DETOUR_BUDGET_MOVES = 40
+#: A docking destination at most this farther from the target than its vertical-view limit is good enough: stop exploring, metres.
+ACCEPT_SLACK_M = 0.5
+#: Each move toward a frontier pose counts as this much distance to the target, metres.
+EXPLORE_MOVE_COST_M = 0.3
+#: Moves spent exploring toward a detected target in one episode, at most.
+EXPLORE_BUDGET_MOVES = 60
+#: The forward-move length assumed before the robot has made or seen one, metres (AVD's lattice).
+DEFAULT_STEP_M = 0.3
 
 
 class OnlineSearchThenDock:
@@ -52,7 +59,9 @@ class OnlineSearchThenDock:
         self._docker: Docker | None = None
         self._docked_version = -1
         self._estimate: np.ndarray | None = None
-        self._detour_moves = 0
+        self._explore_moves = 0
+        self._geo_key: tuple | None = None
+        self._geo = np.zeros(0)
         self._goal: int | None = None  # a known pose being approached after docking stopped short
         self._step = 0
         self._observe(ctx.start, None)
@@ -96,46 +105,73 @@ class OnlineSearchThenDock:
                       move_graph=MoveGraph(graph, self.ctx.actions))  # fmt: skip
 
     def _approach(self, pose: int) -> int | None:
-        """Approach before docking, on the map known so far. While a known pose not yet stood on
-        lies nearer the target than the destination (by `APPROACH_GAIN_M`), yet not so near that
-        the target would leave the vertical field of view: the first move of a known path toward
-        the nearest such pose (kept as the goal until reached; the map grows on the way and docking
-        re-plans). If none is known and the destination is no nearer than here: turn to the view of
-        this spot facing the target (within `PROBE_MAX_ERROR_RAD`), whose forward move standing on
-        it reveals. Else None: follow the docking plan."""
+        """Explore toward a target detected from afar, on the map known so far (the module's rule).
+
+        While the docking destination is farther from the target than the nearest distance the
+        target stays in the vertical field of view from (its *floor*) by more than
+        `ACCEPT_SLACK_M`, and some frontier pose (known, not yet stood on, reachable by known moves)
+        promises a view nearer by `APPROACH_GAIN_M`: the first move of a known path to the frontier
+        pose of least ``EXPLORE_MOVE_COST_M * moves + max(0, cost-to-go - floor)``, the cost-to-go
+        being `docking.frontier.frontier_cost` on the geodesic field of the agent's map (kept as
+        the goal until reached; docking re-plans as the map grows on the way). Else None: follow
+        the docking plan. At most `EXPLORE_BUDGET_MOVES` moves per episode go to exploring."""
         g = self.ctx.bundle.pose_graph
         plan = self._docker.plan
-        if plan is None:
+        if plan is None or self._explore_moves >= EXPLORE_BUDGET_MOVES:
             return None
-        xy = plan.target_xyz[:2]
-        dist = np.hypot(*(g.position_xy_m - xy[None, :]).T)
+        dist = np.hypot(*(g.position_xy_m - plan.target_xyz[None, :2]).T)
         half = 0.5 * self.ctx.docking.vertical_fov_rad
         # nearer than this the target leaves the vertical field of view: no use approaching closer
         in_view = np.abs(g.camera_z_m - plan.target_xyz[2]) / np.tan(half) if half > 0 else np.zeros_like(dist)
         floor = np.maximum(in_view, self.ctx.docking.min_distance_m)
-        near = self.map.known & ~self.map.visited & (dist < dist[plan.destination] - APPROACH_GAIN_M) & (dist >= floor)
-        near &= self._docker.moves.distances_from(pose) >= 0  # UNREACHABLE is -1
-        score = dist
-        if not near.any() and dist[pose] - APPROACH_GAIN_M > floor[pose] and dist[plan.destination] > dist[pose] - APPROACH_GAIN_M:
-            # neither a known pose nor the destination is nearer: turn to the view of this spot
-            # that faces the target (standing on it reveals its forward move)
-            bearing = np.arctan2(xy[1] - g.position_xy_m[pose, 1], xy[0] - g.position_xy_m[pose, 0])
-            err = np.abs(np.angle(np.exp(1j * (g.heading_rad - bearing))))
-            near = self.map.known & ~self.map.visited & (g.position_id == g.position_id[pose]) & (err < PROBE_MAX_ERROR_RAD)
-            score = err  # the best-facing one
-        if not near.any() and dist[plan.destination] > floor[plan.destination] + DETOUR_SLACK_M and self._detour_moves < DETOUR_BUDGET_MOVES:
-            # boxed in far from the target: detour through the known pose not yet stood on that is
-            # nearest the target, counting each move on the way as DETOUR_MOVE_COST_M
-            hops = self._docker.moves.distances_from(pose)
-            near = self.map.known & ~self.map.visited & (hops > 0)
-            score = dist + DETOUR_MOVE_COST_M * hops
-            self._detour_moves += int(near.any())
-        if not near.any():
+        dest = plan.destination
+        if dist[dest] <= floor[dest] + ACCEPT_SLACK_M:
+            return None  # the destination is about as near as any view could be
+        hops = self._docker.moves.distances_from(pose)
+        front = np.flatnonzero(self.map.known & ~self.map.visited & (hops > 0))  # UNREACHABLE is -1
+        if front.size == 0:
             return None
-        f = int(np.flatnonzero(near)[np.argmin(score[near])])
+        geo = self._geodesic(plan.target_xyz, float(floor[dest]) + ACCEPT_SLACK_M)
+        to_go = frontier_cost(geo, self.map.truth.spec, g.position_xy_m[front], g.heading_rad[front], self._step_m())
+        score = to_go + EXPLORE_MOVE_COST_M * hops[front]
+        if not np.isfinite(score).any():
+            return None  # no frontier connects to the target on the map known so far
+        f = int(front[np.argmin(score)])
         steps = self._docker.moves.path(pose, f)
         self._goal = f if steps else None
+        self._explore_moves += int(bool(steps))
         return int(steps[0][0]) if steps else None
+
+    def _geodesic(self, target_xyz: np.ndarray, reach_m: float) -> np.ndarray:
+        """`docking.frontier.geodesic_from_target` on the agent's map, cached per map version, target and reach."""
+        key = (self.map.version, tuple(np.round(target_xyz, 6)), round(reach_m, 6))
+        if self._geo_key != key:
+            self._geo = geodesic_from_target(self.map.labels, self.map.truth.spec, target_xyz, reach_m, self._blocked_cells())
+            self._geo_key = key
+        return self._geo
+
+    def _blocked_cells(self) -> np.ndarray:
+        """Flat cells ahead of the forward and backward moves found blocked (`docking.frontier.blocked_move_cells`)."""
+        g = self.ctx.bundle.pose_graph
+        src = np.flatnonzero(self.map.visited)
+        parts = []
+        for name, turn in (("forward", 0.0), ("backward", np.pi)):
+            dst = g.next_pose[src, ACTION_NAMES.index(name)]
+            stuck = src[(dst == BLOCKED) | (dst == src)]
+            parts.append(blocked_move_cells(self.map.truth.spec, g.position_xy_m[stuck], g.heading_rad[stuck] + turn, self._step_m()))
+        return np.concatenate(parts)
+
+    def _step_m(self) -> float:
+        """The robot's forward-move length, metres: the median of the forward moves it has made or
+        knows (out of the poses stood on), `DEFAULT_STEP_M` before it knows one."""
+        g = self.ctx.bundle.pose_graph
+        fwd = ACTION_NAMES.index("forward")
+        src = np.flatnonzero(self.map.visited)
+        dst = g.next_pose[src, fwd]
+        ok = (dst != BLOCKED) & (dst != src)
+        if not ok.any():
+            return DEFAULT_STEP_M
+        return float(np.median(np.hypot(*(g.position_xy_m[dst[ok]] - g.position_xy_m[src[ok]]).T)))
 
     @property
     def docker(self) -> Docker | None:
@@ -162,7 +198,7 @@ class OnlineSearchThenDock:
 
     def decide(self, pose: int, at_end: bool) -> Decision:
         if self._docker is not None and self._docker.active:
-            if self._goal is not None:  # approaching a known pose nearer the target: keep going
+            if self._goal is not None:  # exploring toward the target: keep going to the frontier pose
                 steps = None if pose == self._goal else self._docker.moves.path(pose, self._goal)
                 if steps:
                     return STOP if at_end else Decision(int(steps[0][0]))
