@@ -8,29 +8,40 @@ the *true* grid; every cell a ray crosses up to and including the first OCCLUSIO
 with its true label (the camera's own cell never occludes, as in `mapping.visibility_compute`).
 Rays are sampled every half cell, so a cell is revealed when a sample falls in it.
 
+With depth frames (`OnlineMap.frames` set), the frame at a visited pose is sliced instead, by the
+same z-band rules as `pomp-build-map` (`mapping.frame_slice`): band cells OCCLUSION, the cells of
+the frame's surfaces CANDIDATE, the footprint of the known poses' positions EMPTY; the cells seen
+for the belief are the CANDIDATE cells the pose's rays reach on the agent's map. The true grid is
+then read by nobody.
+
 The agent's prediction (`OnlineMap.predicted_view`) marches the same rays on the *agent's* map:
 UNKNOWN cells are see-through, only known OCCLUSION cells stop a ray. What a pose is predicted to
 see is the hypothesis cells (not known EMPTY or OCCLUSION) in [min range, max range] before the
 first known occluder. For a visited pose the prediction equals what it observed.
 
 Known poses: those stood on, plus every pose one move away from them (the agent knows the moves out
-of a pose it has stood on). Deviation, stated: at a spot (AVD position) the agent has stood on, all
-its views and their rotations are known too — rotating in place is assumed to work — so docking can
-turn to face a target it detected sideways. Nothing here reads the true grid except `observe` at a visited pose.
+of a pose it has stood on). Deviation, stated: at a spot (AVD position) of a known pose, all its
+views and their rotations are known too — rotating in place is assumed to work — so docking can turn
+to face a target it detected sideways, and the planner values stepping to a new spot by all the
+views it opens (with only the pose one move out known, POMCP's simulations dead-end there and
+prefer spinning in place through every heading of the spots already reached). Nothing here reads the true grid except `observe` at a visited pose.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from mapping.grid import GridSpec, Label, LabelledGrid
 from mapping.posegraph import ACTION_NAMES, BLOCKED, PoseGraph
+from mapping.slice import footprint_mask
 
 _OCC = np.uint8(Label.OCCLUSION)
 _EMPTY = np.uint8(Label.EMPTY)
 _UNKNOWN = np.uint8(Label.UNKNOWN)
+_CAND = np.uint8(Label.CANDIDATE)
 
 
 @dataclass(frozen=True)
@@ -84,9 +95,13 @@ class OnlineMap:
         hfov_rad, range_m: the camera's horizontal field of view (radians) and (min, max) range (metres).
         labels: uint8 (rows, cols) the agent's labels, UNKNOWN where unobserved.
         visited: bool (N,) poses stood on.
-        known: bool (N,) poses stood on or one move from one.
+        known: bool (N,) poses stood on or one move from one, and every view of their spots.
         changed_at: int64 (rows*cols,) the `version` at which each cell was last revealed (-1: never).
         version: how many times `observe` changed the map (revealed cells or learnt moves).
+        frames: None for the simulated ray sensor; else pose → (occlusion, observed) bool
+            (rows, cols) masks of its depth frame sliced by the z-band (`mapping.frame_slice`).
+        footprint_radius_m: with `frames`, cells within this of a known pose's position are
+            EMPTY unless OCCLUSION (the slice config's `footprint_radius_m`), metres.
     """
 
     truth: LabelledGrid
@@ -98,12 +113,18 @@ class OnlineMap:
     known: np.ndarray = field(init=False)
     changed_at: np.ndarray = field(init=False)
     version: int = 0
+    frames: Callable[[int], tuple[np.ndarray, np.ndarray]] | None = None
+    footprint_radius_m: float = 0.15
 
     def __post_init__(self) -> None:
         self.labels = np.full(self.truth.spec.shape, _UNKNOWN, dtype=np.uint8)
         self.visited = np.zeros(self.graph.n_poses, dtype=bool)
         self.known = np.zeros(self.graph.n_poses, dtype=bool)
         self.changed_at = np.full(self.truth.spec.n_cells, -1, dtype=np.int64)
+        self._occ = np.zeros(self.truth.spec.shape, dtype=bool)
+        self._observed = np.zeros(self.truth.spec.shape, dtype=bool)
+        self._foot = np.zeros(self.truth.spec.shape, dtype=bool)
+        self._footprinted = np.zeros(0, dtype=self.graph.position_id.dtype)
         self._fans: dict[int, RayFan] = {}
         self._views: dict[int, tuple[int, np.ndarray]] = {}
 
@@ -127,13 +148,29 @@ class OnlineMap:
         return f
 
     def observe(self, pose: int) -> tuple[np.ndarray, np.ndarray]:
-        """The agent stands on `pose`: reveal its view, learn its moves.
+        """The agent stands on `pose`: add its frame to the map, learn its moves.
 
-        Returns (revealed, seen): int64 flat cells newly revealed, and int64 flat cells seen
-        (in range, before the first occluder, not OCCLUSION) — the cells this frame rules the
-        target in or out of.
+        Returns (changed, seen): int64 flat cells whose label changed (the ray sensor only reveals
+        UNKNOWN cells; sliced frames may also turn a cell seen before into OCCLUSION or EMPTY), and
+        int64 flat cells seen (in range, before the first occluder, not OCCLUSION; with sliced
+        frames only cells labelled CANDIDATE) — the cells this frame rules the target in or out of.
         """
         pose = int(pose)
+        nxt = self.graph.next_pose[pose]
+        nxt = nxt[nxt != BLOCKED]
+        # rotating in place is assumed to work: every view of a spot the agent knows a pose of
+        here = np.isin(self.graph.position_id, self.graph.position_id[np.append(nxt, pose)])
+        learnt = not self.visited[pose] or not self.known[here].all()
+        self.visited[pose] = True
+        self.known[here] = True  # the pose, its neighbours and every view of their spots
+        changed, seen = self._ray_sensor(pose) if self.frames is None else self._sliced_frame(pose)
+        if changed.size or learnt:
+            self.version += 1  # the map changed: what was planned on it is stale
+        self.changed_at[changed] = self.version
+        return changed, seen
+
+    def _ray_sensor(self, pose: int) -> tuple[np.ndarray, np.ndarray]:
+        """The simulated sensor (the module's): reveal the true labels up to the first occluder."""
         fan = self.fan(pose)
         truth = self.truth.labels.ravel()
         keep = _before_occluder(fan, truth)
@@ -142,19 +179,34 @@ class OnlineMap:
         own = self.truth.spec.flat_index(self.truth.spec.world_to_cell(self.graph.position_xy_m[pose]))
         cells = np.union1d(cells, [own]) if 0 <= own < flat.size else cells
         revealed = cells[flat[cells] == _UNKNOWN]
-        nxt = self.graph.next_pose[pose]
-        nxt = nxt[nxt != BLOCKED]
-        here = self.graph.position_id == self.graph.position_id[pose]
-        if revealed.size or not self.visited[pose] or not self.known[nxt].all() or not self.known[here].all():
-            self.version += 1  # the map changed: what was planned on it is stale
         flat[revealed] = truth[revealed]
-        self.changed_at[revealed] = self.version
-        self.visited[pose] = True
-        self.known[pose] = True
-        self.known[nxt] = True
-        self.known[here] = True  # rotating in place is assumed to work: every view of a spot stood on
         seen = unique_sorted(fan.cells[keep & fan.far_enough[None, :] & (fan.cells >= 0)])
         return revealed, seen[truth[seen] != _OCC]
+
+    def _sliced_frame(self, pose: int) -> tuple[np.ndarray, np.ndarray]:
+        """The depth frame sliced by the z-band (`mapping.frame_slice`), accumulated with the
+        whole-scene slice's precedence: observed cells CANDIDATE, band cells OCCLUSION, the
+        footprint of the known poses' positions EMPTY unless OCCLUSION."""
+        spec = self.truth.spec
+        occ, observed = self.frames(pose)
+        self._occ |= occ
+        self._observed |= observed
+        new_spots = np.setdiff1d(np.unique(self.graph.position_id[self.known]), self._footprinted)
+        if new_spots.size:
+            at = np.isin(self.graph.position_id, new_spots)
+            self._foot |= footprint_mask(spec, self.graph.position_xy_m[at], self.footprint_radius_m)
+            self._footprinted = np.union1d(self._footprinted, new_spots)
+        labels = np.full(spec.shape, _UNKNOWN, dtype=np.uint8)
+        labels[self._observed] = Label.CANDIDATE
+        labels[self._occ] = _OCC
+        labels[self._foot & ~self._occ] = _EMPTY
+        changed = np.flatnonzero(labels.ravel() != self.labels.ravel())
+        self.labels[...] = labels
+        fan = self.fan(pose)
+        flat = self.labels.ravel()
+        keep = _before_occluder(fan, flat) & fan.far_enough[None, :] & (fan.cells >= 0)
+        seen = unique_sorted(fan.cells[keep])
+        return changed, seen[flat[seen] == _CAND]
 
     def hypothesis_mask(self) -> np.ndarray:
         """bool (rows*cols,) cells the target may be in: not known EMPTY or OCCLUSION."""
@@ -190,9 +242,9 @@ class OnlineMap:
 
     def known_graph(self) -> PoseGraph:
         """The world's pose graph with the unknown moves BLOCKED: moves out of unvisited poses, except
-        rotations at a spot stood on."""
+        rotations at a known spot."""
         nxt = np.where(self.visited[:, None], self.graph.next_pose, BLOCKED).astype(np.int32)
-        spot = np.isin(self.graph.position_id, self.graph.position_id[self.visited])
+        spot = self.known
         rot = [ACTION_NAMES.index("rotate_cw"), ACTION_NAMES.index("rotate_ccw")]
         nxt[np.ix_(spot, rot)] = self.graph.next_pose[np.ix_(spot, rot)]
         return PoseGraph(self.graph.image_names, self.graph.position_xy_m, self.graph.camera_z_m, self.graph.heading_rad, nxt, self.graph.position_id)

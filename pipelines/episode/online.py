@@ -13,7 +13,8 @@ first *explores toward it* (`OnlineSearchThenDock._approach`): until the destina
 `ACCEPT_SLACK_M` of the nearest distance the target stays in view from, the agent walks to the
 frontier pose (known, not yet stood on) that is cheapest by moves plus geodesic distance, on its own
 map, to the target's viewing region (`docking.frontier`: free-space assumption, furniture and
-walls impassable, moves found blocked learnt as obstacles).
+walls impassable, moves found blocked learnt as obstacles); then it still approaches known poses
+nearer the target than the destination before it docks.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from docking.docker import Docker
 from docking.frontier import blocked_move_cells, frontier_cost, geodesic_from_target
 from docking.localiser import TargetLocaliser
 from docking.path import MoveGraph
+from mapping.frame_slice import frame_slicer
+from mapping.grid import Label
 from mapping.online_map import OnlineMap
 from mapping.posegraph import ACTION_NAMES, BLOCKED
 from mapping.visibility import VisibilityCache
@@ -36,6 +39,8 @@ from pipelines.episode.policies import STOP, Decision
 from planning.online import GrowingBelief, plan_known
 
 
+#: A known pose must be this much nearer the target than a near-enough docking destination to be worth approaching, metres.
+APPROACH_GAIN_M = 0.1
 #: A docking destination at most this farther from the target than its vertical-view limit is good enough: stop exploring, metres.
 ACCEPT_SLACK_M = 0.5
 #: Each move toward a frontier pose counts as this much distance to the target, metres.
@@ -49,10 +54,17 @@ DEFAULT_STEP_M = 0.3
 class OnlineSearchThenDock:
     """``pomp-online`` (see the module); the `pipelines.episode.policies.Policy` interface."""
 
+    #: Slice depth frames by the z-band where the scene has them (False: the simulated ray sensor everywhere).
+    slice_frames = True
+
     def __init__(self, ctx: EpisodeContext) -> None:
         self.ctx = ctx
         b = ctx.bundle
-        self.map = OnlineMap(b.grid, b.pose_graph, float(b.hfov_rad), tuple(b.visibility_range_m))
+        depth_of = ctx.depth_loader()
+        # with depth frames, slice them by the z-band; without (AVD's metadata), the ray sensor
+        frames = frame_slicer(b, depth_of) if depth_of is not None and self.slice_frames else None
+        self.map = OnlineMap(b.grid, b.pose_graph, float(b.hfov_rad), tuple(b.visibility_range_m), frames=frames,
+                             footprint_radius_m=float(b.config.get("slice", {}).get("footprint_radius_m", 0.15)))  # fmt: skip
         det = ctx.planner.detector
         self.growing = GrowingBelief(b.grid.spec.n_cells, det.miss_probability, det.false_positive_probability)
         self.localiser = TargetLocaliser(ctx.scene.intrinsics, self.map.grid, b.visibility_range_m[1], ctx.depth_loader())
@@ -105,16 +117,22 @@ class OnlineSearchThenDock:
                       move_graph=MoveGraph(graph, self.ctx.actions))  # fmt: skip
 
     def _approach(self, pose: int) -> int | None:
-        """Explore toward a target detected from afar, on the map known so far (the module's rule).
+        """Approach the target before docking, on the map known so far (the module's rule).
 
-        While the docking destination is farther from the target than the nearest distance the
-        target stays in the vertical field of view from (its *floor*) by more than
-        `ACCEPT_SLACK_M`, and some frontier pose (known, not yet stood on, reachable by known moves)
-        promises a view nearer by `APPROACH_GAIN_M`: the first move of a known path to the frontier
-        pose of least ``EXPLORE_MOVE_COST_M * moves + max(0, cost-to-go - floor)``, the cost-to-go
-        being `docking.frontier.frontier_cost` on the geodesic field of the agent's map (kept as
-        the goal until reached; docking re-plans as the map grows on the way). Else None: follow
-        the docking plan. At most `EXPLORE_BUDGET_MOVES` moves per episode go to exploring."""
+        The target's *floor* is the nearest distance it stays in the vertical field of view from.
+        The candidates are frontier poses (known, not yet stood on, reachable by known moves).
+        While the docking destination is farther than floor + `ACCEPT_SLACK_M` from the target,
+        the agent explores: the chosen candidate has the least ``EXPLORE_MOVE_COST_M * moves +
+        cost-to-go``, the cost-to-go being `docking.frontier.frontier_cost` on the geodesic field
+        to the target's viewing region (passable cells within floor + `ACCEPT_SLACK_M`); inside
+        the region, only candidates that may see it nearer (below) count. Once the destination is
+        that near, only candidates that may see the target nearer than the destination by
+        `APPROACH_GAIN_M` (yet not nearer than their floor) count — the pose itself, or the point
+        its unknown forward move would reach (standing on it reveals the move) — ranked by
+        ``distance + EXPLORE_MOVE_COST_M * moves``. Returns the first move of a known path to the
+        chosen pose (kept as the goal until reached; docking re-plans as the map grows on the way),
+        or None: follow the docking plan. At most `EXPLORE_BUDGET_MOVES` moves per episode go to
+        approaching."""
         g = self.ctx.bundle.pose_graph
         plan = self._docker.plan
         if plan is None or self._explore_moves >= EXPLORE_BUDGET_MOVES:
@@ -125,22 +143,40 @@ class OnlineSearchThenDock:
         in_view = np.abs(g.camera_z_m - plan.target_xyz[2]) / np.tan(half) if half > 0 else np.zeros_like(dist)
         floor = np.maximum(in_view, self.ctx.docking.min_distance_m)
         dest = plan.destination
-        if dist[dest] <= floor[dest] + ACCEPT_SLACK_M:
-            return None  # the destination is about as near as any view could be
         hops = self._docker.moves.distances_from(pose)
         front = np.flatnonzero(self.map.known & ~self.map.visited & (hops > 0))  # UNREACHABLE is -1
-        if front.size == 0:
-            return None
-        geo = self._geodesic(plan.target_xyz, float(floor[dest]) + ACCEPT_SLACK_M)
-        to_go = frontier_cost(geo, self.map.truth.spec, g.position_xy_m[front], g.heading_rad[front], self._step_m())
-        score = to_go + EXPLORE_MOVE_COST_M * hops[front]
+        # a known pose, or the one a step ahead of it, that may see the target nearer than the destination
+        near = self._step_ahead_distance(front, plan.target_xyz[:2], dist)
+        nearer = (near < dist[dest] - APPROACH_GAIN_M) & (near >= floor[front])
+        if dist[dest] > floor[dest] + ACCEPT_SLACK_M:  # far: explore toward the viewing region
+            geo = self._geodesic(plan.target_xyz, float(floor[dest]) + ACCEPT_SLACK_M)
+            to_go = frontier_cost(geo, self.map.truth.spec, g.position_xy_m[front], g.heading_rad[front], self._step_m())
+            # inside the region already, only a nearer view is worth the moves
+            score = np.where((to_go > 0) | nearer, to_go + EXPLORE_MOVE_COST_M * hops[front], np.inf)
+        else:  # near enough to stop, but a nearer view may be a few moves away
+            score = np.where(nearer, near + EXPLORE_MOVE_COST_M * hops[front], np.inf)
         if not np.isfinite(score).any():
-            return None  # no frontier connects to the target on the map known so far
+            return None  # nothing to approach on the map known so far
         f = int(front[np.argmin(score)])
         steps = self._docker.moves.path(pose, f)
         self._goal = f if steps else None
         self._explore_moves += int(bool(steps))
         return int(steps[0][0]) if steps else None
+
+    def _step_ahead_distance(self, front: np.ndarray, target_xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """float64 (F,) for frontier poses: the nearer to the target (metres) of the pose and the
+        point one forward move ahead of it, the latter only where the agent's map says a robot
+        may stand there (EMPTY or UNKNOWN): standing on the pose reveals whether that move exists."""
+        g = self.ctx.bundle.pose_graph
+        spec = self.map.truth.spec
+        h = g.heading_rad[front]
+        ahead = g.position_xy_m[front] + self._step_m() * np.stack([np.cos(h), np.sin(h)], axis=-1)
+        rc = spec.world_to_cell(ahead)
+        inside = spec.contains(rc)
+        lab = np.full(front.size, np.uint8(Label.OCCLUSION))
+        lab[inside] = self.map.labels.ravel()[spec.flat_index(rc[inside])]
+        free = (lab == Label.EMPTY) | (lab == Label.UNKNOWN)
+        return np.where(free, np.minimum(dist[front], np.hypot(*(ahead - target_xy[None, :]).T)), dist[front])
 
     def _geodesic(self, target_xyz: np.ndarray, reach_m: float) -> np.ndarray:
         """`docking.frontier.geodesic_from_target` on the agent's map, cached per map version, target and reach."""

@@ -1,0 +1,72 @@
+"""mapping.frame_slice: a depth frame as a mesh (back-projection, depth edges, normals to the
+camera) cut by the z-band rules; and the online map fed with sliced frames of the tiny synthetic
+scene (its labels agree with the bundle's grid where it knows them)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mapping.build_config import SliceConfig
+from mapping.frame_slice import frame_mesh, frame_slicer, slice_frame
+from mapping.grid import GridSpec, Label
+from mapping.intrinsics import CameraIntrinsics
+from mapping.online_map import OnlineMap
+from pipelines.episode.context import bundle_and_scene
+
+K = CameraIntrinsics(width=64, height=48, fx=40.0, fy=40.0, cx=31.5, cy=23.5)
+# camera at (0, 0, 1) m looking along world +x: camera z → world +x, x → world -y, y → world -z
+T = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.0], [0, 0, 0, 1]], dtype=np.float64)
+SPEC = GridSpec((-1.0, -2.0), 0.1, (40, 40))
+
+
+def test_a_flat_wall_backprojects_in_front_with_normals_to_the_camera():
+    depth = np.full((48, 64), 2.0)
+    v, t = frame_mesh(depth, T, K, (0.2, 4.0), stride=2)
+    assert np.allclose(v[:, 0], 2.0)  # constant z-depth: the plane x = 2 m
+    assert v[:, 2].max() > 1.5 and v[:, 2].min() < 0.5  # spans heights above and below the camera
+    n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+    assert (n[:, 0] < 0).all()  # facing back toward the camera (at x = 0)
+
+
+def test_depth_edges_and_missing_or_far_pixels_make_no_triangles():
+    depth = np.full((48, 64), 2.0)
+    depth[:, 32:] = 3.0  # a step: two surfaces
+    depth[:4, :] = 0.0  # missing
+    depth[-4:, :] = 9.0  # beyond range
+    v, t = frame_mesh(depth, T, K, (0.2, 4.0), stride=2)
+    x = v[t][:, :, 0]  # world x = depth here
+    assert (x.max(1) <= 1.1 * x.min(1)).all()  # no triangle bridges the step
+    assert set(np.round(np.unique(v[:, 0]), 6)) == {2.0, 3.0}
+
+
+def test_slice_marks_the_band_as_occlusion_and_every_surface_as_observed():
+    depth = np.full((48, 64), 2.0)
+    v, t = frame_mesh(depth, T, K, (0.2, 4.0), stride=2)
+    cfg = SliceConfig(band_m=(0.95, 1.25), surface_offset_m=0.03)
+    occ, observed = slice_frame(v, t, 0.0, SPEC, cfg)  # floor at z = 0: the band is z in [0.95, 1.25]
+    centres = SPEC.cell_to_world(np.argwhere(occ))
+    assert occ.any() and (np.abs(centres[:, 0] - 2.05) < 0.06).all()  # the wall's cells, pushed into the solid
+    assert (observed | ~occ).all() and observed.sum() >= occ.sum()
+    occ_low, _ = slice_frame(v, t, 5.0, SPEC, cfg)  # the band far above the wall's top: nothing occludes
+    assert not occ_low.any()
+
+
+def test_online_map_from_sliced_frames_agrees_with_the_bundle(tiny_bundle):
+    bundle, scene = bundle_and_scene(tiny_bundle)
+    m = OnlineMap(bundle.grid, bundle.pose_graph, float(bundle.hfov_rad), tuple(bundle.visibility_range_m),
+                  frames=frame_slicer(bundle, scene.load_depth_m), footprint_radius_m=0.15)  # fmt: skip
+    changed, seen = m.observe(0)
+    for p in range(1, 12):  # the start spot's views, turning in place
+        changed2, _ = m.observe(p)
+    lab, truth = m.labels.ravel(), bundle.grid.labels.ravel()
+    assert changed.size > 0 and m.n_known_cells > changed.size  # more views, more cells
+    empty = lab == Label.EMPTY
+    assert empty.any() and (truth[empty] == Label.EMPTY).all()  # footprint of known poses: free in the bundle too
+    occ = lab == Label.OCCLUSION
+    assert occ.sum() > 10 and (truth[occ] == Label.OCCLUSION).mean() > 0.5  # band cells: mostly the bundle's walls
+    assert (lab[seen] == Label.CANDIDATE).all()
+    hyp = m.hypothesis_mask()
+    assert not hyp[empty | occ].any()
+    assert math.isclose(float(np.mean(lab != Label.UNKNOWN)), m.n_known_cells / lab.size)
