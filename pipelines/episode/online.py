@@ -88,6 +88,10 @@ class OnlineSearchThenDock:
             self.growing.update(self.map.hypothesis_mask(), seen, observation)
         self._map_seconds = time.perf_counter() - t0
 
+    def known_labels(self) -> np.ndarray:
+        """uint8 (rows, cols) the agent's map (for run.rrd; UNKNOWN where unobserved)."""
+        return self.map.labels
+
     @property
     def n_known_cells(self) -> int:
         """Cells of the agent's map with a known label, count (recorded per step)."""

@@ -39,6 +39,11 @@ class FrameDetections:
         return self._seen[image]
 
 
+def _no_map() -> None:
+    """A policy given the whole map has no map of its own to log."""
+    return None
+
+
 def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
     """Run one episode; deterministic for a spec. `logger` is a `pipelines.viz.rerun_run` logger."""
     from pipelines.viz.rerun_run import NullRunLogger
@@ -63,6 +68,7 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
         log.frame(ctx.scene.rgb_path(image), detections)
         decision = policy.decide(pose, at_end=step == spec.max_steps)
         log.belief(policy.belief)  # every step: docking keeps the last search belief
+        log.known_map(getattr(policy, "known_labels", _no_map))  # methods that grow their own map
         if phase == "dock":
             d = policy.docker
             log.docking(d.target_xy_m, d.destination_xy_m, d.path_xy_m(pose))

@@ -8,7 +8,9 @@ The entity tree is build.rrd's (`pipelines.viz.rerun_world`: world frame z up, m
 - ``world/reconstruction``: the bundle's mesh (rgbd bundles; static, cut away above head height);
 - ``world/map`` (the top-down camera), ``world/map/grid`` (labels, static), ``world/map/belief``
   (the belief as a translucent heat layer over the candidate cells, every step: it stays as it was
-  through docking, which does not plan), ``world/map/legend/*`` (static);
+  through docking, which does not plan), ``world/map/known`` (``pomp-online``: the agent's own
+  map, logged at each step it grew, drawn over the bundle's grid so the unknown part stays
+  hidden), ``world/map/legend/*`` (static);
 - ``world/agent`` (arrow along the heading), ``world/trail`` (the poses visited so far),
   ``world/target_estimate``, ``world/destination``, ``world/planned_path`` (docking): drawn just
   above the floor, so the map view shows them projected and the 3-D view in place;
@@ -78,6 +80,7 @@ class RunLogger:
         rows, _ = grid.spec.shape
         rc = grid.spec.unflatten(bundle.visibility.candidate_cells)
         self._belief_px = (rows - 1 - rc[:, 0], rc[:, 1])
+        self._known: np.ndarray | None = None
         k = scene.intrinsics
         w, h, self._scale = world.logged_size(k.width, k.height, FRAME_MAX_WIDTH)
         self._size = (w, h)
@@ -122,6 +125,16 @@ class RunLogger:
         heat[self._belief_px] = p / max(float(np.max(p)), 1e-12)
         self.rec.log("world/map/belief", rr.Image(belief_rgba(heat), opacity=0.99, draw_order=-10.0))  # < 1: alpha-blended
 
+    def known_map(self, labels: Callable[[], np.ndarray | None]) -> None:
+        """The agent's own map `labels()` (uint8 (rows, cols) grid labels, UNKNOWN where
+        unobserved), for a method that grows one (``pomp-online``); logged when it changed, over
+        the bundle's grid (whose unknown part it hides)."""
+        lab = labels()
+        if lab is None or (self._known is not None and np.array_equal(lab, self._known)):
+            return
+        self._known = np.array(lab, dtype=np.uint8, copy=True)
+        self.rec.log("world/map/known", rr.SegmentationImage(np.ascontiguousarray(self._known[::-1]), opacity=1.0, draw_order=-15.0))
+
     def frame(self, image_path: Path | None, detections: Sequence[Any]) -> None:
         """The frame at `image_path` and the detector's boxes on it (`Detection`s)."""
         if image_path is not None:
@@ -160,6 +173,7 @@ class NullRunLogger:
     def step(self, step: int) -> None: ...
     def agent(self, *args, **kwargs) -> None: ...
     def belief(self, *args, **kwargs) -> None: ...
+    def known_map(self, *args, **kwargs) -> None: ...
     def frame(self, *args, **kwargs) -> None: ...
     def docking(self, *args, **kwargs) -> None: ...
     def scalars(self, *args, **kwargs) -> None: ...

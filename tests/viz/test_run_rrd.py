@@ -104,3 +104,20 @@ def test_logging_off_computes_no_belief(tiny_scene, tiny_bundle, monkeypatch):
     target, starts = sorted(starts_by_name(tiny_scene).items())[0]
     play_episode(EpisodeSpec(str(tiny_bundle), target, starts[0], "pomp", "gt", 10, 0))
     assert calls == []
+
+
+def test_online_run_records_the_map_growing(tiny_scene, tiny_bundle, tmp_path):
+    """pomp-online: the agent's own map is logged at the start and at every step it grew (not at
+    steps where it stayed the same), over the bundle's grid."""
+    target, starts = sorted(starts_by_name(tiny_scene).items())[0]
+    spec = EpisodeSpec(str(tiny_bundle), target, starts[0], "pomp-online", "gt", 30, 0)
+    episode = play_episode(spec)
+    run_episode(spec, tmp_path / "run", rrd=True)
+    path = tmp_path / "run" / "run.rrd"
+    assert archetypes(path)["/world/map/known"] == {"SegmentationImage"}
+    logged = logged_at(path, "/world/map/known", "step")
+    counts = [s.known_cells for s in episode.steps]  # after each step's move
+    grew = {i + 1 for i in range(len(counts) - 1) if counts[i] != (counts[i - 1] if i else None)}
+    assert logged[0] == 0 and len(logged) >= 2
+    assert grew - {len(counts)} <= set(logged)  # every growth shows at the next step
+    assert len(logged) < len(episode.steps) or len(set(counts)) == len(counts)  # unchanged steps are not re-logged
