@@ -41,6 +41,11 @@ from planning.online import GrowingBelief, plan_known
 
 #: A known pose must be this much nearer the target than a near-enough docking destination to be worth approaching, metres.
 APPROACH_GAIN_M = 0.1
+#: Each move toward a nearer view must gain this much distance to the target (turning round costs six moves), metres.
+NEAR_GAIN_PER_MOVE_M = 0.03
+#: Views nearer the target than this are not sought, even where the vertical field of view would allow them (the
+#: furniture the target stands on keeps the robot about this far; nearer, the approach only wanders), metres.
+NEAREST_VIEW_M = 0.4
 #: A docking destination at most this farther from the target than its vertical-view limit is good enough: stop exploring, metres.
 ACCEPT_SLACK_M = 0.5
 #: Each move toward a frontier pose counts as this much distance to the target, metres.
@@ -55,7 +60,7 @@ class OnlineSearchThenDock:
     """``pomp-online`` (see the module); the `pipelines.episode.policies.Policy` interface."""
 
     #: Slice depth frames by the z-band where the scene has them (False: the simulated ray sensor everywhere).
-    slice_frames = True
+    slice_frames = False
 
     def __init__(self, ctx: EpisodeContext) -> None:
         self.ctx = ctx
@@ -123,7 +128,8 @@ class OnlineSearchThenDock:
     def _approach(self, pose: int) -> int | None:
         """Approach the target before docking, on the map known so far (the module's rule).
 
-        The target's *floor* is the nearest distance it stays in the vertical field of view from.
+        The target's *floor* is the nearest distance it stays in the vertical field of view from,
+        at least `NEAREST_VIEW_M`.
         The candidates are frontier poses (known, not yet stood on, reachable by known moves).
         While the docking destination is farther than floor + `ACCEPT_SLACK_M` from the target,
         the agent explores: the chosen candidate has the least ``EXPLORE_MOVE_COST_M * moves +
@@ -131,7 +137,7 @@ class OnlineSearchThenDock:
         to the target's viewing region (passable cells within floor + `ACCEPT_SLACK_M`); inside
         the region, only candidates that may see it nearer (below) count. Once the destination is
         that near, only candidates that may see the target nearer than the destination by
-        `APPROACH_GAIN_M` (yet not nearer than their floor) count — the pose itself, or the point
+        `APPROACH_GAIN_M` plus `NEAR_GAIN_PER_MOVE_M` per move (yet not nearer than their floor) count — the pose itself, or the point
         its unknown forward move would reach (standing on it reveals the move) — ranked by
         ``distance + EXPLORE_MOVE_COST_M * moves``. Returns the first move of a known path to the
         chosen pose (kept as the goal until reached; docking re-plans as the map grows on the way),
@@ -145,13 +151,14 @@ class OnlineSearchThenDock:
         half = 0.5 * self.ctx.docking.vertical_fov_rad
         # nearer than this the target leaves the vertical field of view: no use approaching closer
         in_view = np.abs(g.camera_z_m - plan.target_xyz[2]) / np.tan(half) if half > 0 else np.zeros_like(dist)
-        floor = np.maximum(in_view, self.ctx.docking.min_distance_m)
+        floor = np.maximum(np.maximum(in_view, self.ctx.docking.min_distance_m), NEAREST_VIEW_M)
         dest = plan.destination
         hops = self._docker.moves.distances_from(pose)
         front = np.flatnonzero(self.map.known & ~self.map.visited & (hops > 0))  # UNREACHABLE is -1
         # a known pose, or the one a step ahead of it, that may see the target nearer than the destination
         near = self._step_ahead_distance(front, plan.target_xyz[:2], dist)
-        nearer = (near < dist[dest] - APPROACH_GAIN_M) & (near >= floor[front])
+        # worth its moves: each one must buy NEAR_GAIN_PER_MOVE_M of distance beyond APPROACH_GAIN_M
+        nearer = (near < dist[dest] - APPROACH_GAIN_M - NEAR_GAIN_PER_MOVE_M * hops[front]) & (near >= floor[front])
         if dist[dest] > floor[dest] + ACCEPT_SLACK_M:  # far: explore toward the viewing region
             geo = self._geodesic(plan.target_xyz, float(floor[dest]) + ACCEPT_SLACK_M)
             to_go = frontier_cost(geo, self.map.truth.spec, g.position_xy_m[front], g.heading_rad[front], self._step_m())
