@@ -59,6 +59,9 @@ DEFAULT_STEP_M = 0.3
 class OnlineSearchThenDock:
     """``pomp-online`` (see the module); the `pipelines.episode.policies.Policy` interface."""
 
+    #: Mark the cell ahead of a move found blocked as impassable in the geodesic field (`docking.frontier`).
+    learn_blocked_moves = False
+
     #: Slice depth frames by the z-band where the scene has them (False: the simulated ray sensor everywhere).
     slice_frames = False
 
@@ -134,8 +137,9 @@ class OnlineSearchThenDock:
         While the docking destination is farther than floor + `ACCEPT_SLACK_M` from the target,
         the agent explores: the chosen candidate has the least ``EXPLORE_MOVE_COST_M * moves +
         cost-to-go``, the cost-to-go being `docking.frontier.frontier_cost` on the geodesic field
-        to the target's viewing region (passable cells within floor + `ACCEPT_SLACK_M`); inside
-        the region, only candidates that may see it nearer (below) count. Once the destination is
+        to the target's viewing region (passable cells within floor + `ACCEPT_SLACK_M`); once the
+        agent stands in the region, or for candidates in it, only candidates that may see the
+        target nearer (below) count. Once the destination is
         that near, only candidates that may see the target nearer than the destination by
         `APPROACH_GAIN_M` plus `NEAR_GAIN_PER_MOVE_M` per move (yet not nearer than their floor) count — the pose itself, or the point
         its unknown forward move would reach (standing on it reveals the move) — ranked by
@@ -162,8 +166,10 @@ class OnlineSearchThenDock:
         if dist[dest] > floor[dest] + ACCEPT_SLACK_M:  # far: explore toward the viewing region
             geo = self._geodesic(plan.target_xyz, float(floor[dest]) + ACCEPT_SLACK_M)
             to_go = frontier_cost(geo, self.map.truth.spec, g.position_xy_m[front], g.heading_rad[front], self._step_m())
-            # inside the region already, only a nearer view is worth the moves
-            score = np.where((to_go > 0) | nearer, to_go + EXPLORE_MOVE_COST_M * hops[front], np.inf)
+            # from inside the region (the agent's own cell, or the frontier pose's), only a nearer view is worth the moves
+            spec = self.map.truth.spec
+            inside = geo[spec.flat_index(spec.world_to_cell(g.position_xy_m[pose]))] == 0
+            score = np.where(((to_go > 0) & ~inside) | nearer, to_go + EXPLORE_MOVE_COST_M * hops[front], np.inf)
         else:  # near enough to stop, but a nearer view may be a few moves away
             score = np.where(nearer, near + EXPLORE_MOVE_COST_M * hops[front], np.inf)
         if not np.isfinite(score).any():
@@ -193,7 +199,8 @@ class OnlineSearchThenDock:
         """`docking.frontier.geodesic_from_target` on the agent's map, cached per map version, target and reach."""
         key = (self.map.version, tuple(np.round(target_xyz, 6)), round(reach_m, 6))
         if self._geo_key != key:
-            self._geo = geodesic_from_target(self.map.labels, self.map.truth.spec, target_xyz, reach_m, self._blocked_cells())
+            blocked = self._blocked_cells() if self.learn_blocked_moves else None
+            self._geo = geodesic_from_target(self.map.labels, self.map.truth.spec, target_xyz, reach_m, blocked)
             self._geo_key = key
         return self._geo
 
