@@ -23,9 +23,21 @@ restarts uniform over the hypothesis cells not yet seen.
 or one known move away; the moves out of an unvisited pose are unknown, so blocked) and columns =
 the hypothesis cells some known pose is predicted to see, plus one "elsewhere" column holding the
 rest of the mass (never seen from a known pose). Unknown cells carry prior mass and are predicted
-visible, so poses facing unexplored space have value: the agent is drawn to frontiers. Deviation
-from POMP++: the search tree is *not* kept between steps (the state space changes shape); the
-belief is carried over exactly instead. `benchmarks/online.py` measures the per-step cost.
+visible, so poses facing unexplored space have value: the agent is drawn to frontiers. Every view of
+a spot the agent knows a pose of is known, with its rotations (`mapping.online_map`): a forward
+move onto a new spot opens all its headings to the simulations instead of dead-ending there.
+
+**The tree is rebuilt every step (the rule, and why not POMP++'s "kept where still valid").** A
+kept subtree is valid only if the map did not change after the real step: its nodes' values were
+estimated on the previous known subgraph (poses whose moves were unknown are dead ends in it) and
+previous columns (each column's mass and which poses see it). After a new frame the known poses,
+their moves and the predicted views change, and the planner's pose and column indices change with
+them. Measured with `pomp-online` (gt detector): the map changed after 84 % of the search steps on
+Home_003_2 (179 of 212, 6 EAT episodes) and 98 % on the hard preset (50 of 51, 6 AVDB episodes),
+so a tree kept only where still valid would serve at most one step in six there (one in fifty on
+the hard preset); re-indexing and re-weighting a stale tree was not tried. Not kept, for that
+small gain, in a step already within the time goal; the belief is carried over exactly instead.
+`benchmarks/online.py` measures the per-step cost.
 """
 
 from __future__ import annotations
