@@ -13,8 +13,8 @@ first *explores toward it* (`OnlineSearchThenDock._approach`): until the destina
 `ACCEPT_SLACK_M` of the nearest distance the target stays in view from, the agent walks to the
 frontier pose (known, not yet stood on) that is cheapest by moves plus geodesic distance, on its own
 map, to the target's viewing region (`docking.frontier`: free-space assumption, furniture and
-walls impassable, moves found blocked learnt as obstacles); then it still approaches known poses
-nearer the target than the destination before it docks.
+walls impassable; learning moves found blocked as obstacles is available, off by default); then it
+still approaches known poses nearer the target than the destination before it docks.
 """
 
 from __future__ import annotations

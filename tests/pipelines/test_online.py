@@ -72,3 +72,20 @@ def test_online_succeeds_on_the_tiny_scene(tiny_scene, tiny_bundle):
     sr = np.mean([r.metrics.success for r in results])
     assert sr >= 0.5, sr
     assert all(r.metrics.detected_at_step >= 0 for r in results if r.metrics.success)
+
+
+def test_sliced_depth_frames_drive_the_episode(tiny_scene, tiny_bundle, monkeypatch):
+    """With `slice_frames` on, the map comes from the depth frames sliced by the z-band (the ray
+    sensor is never asked), grows, and the episode stays deterministic."""
+    from mapping.online_map import OnlineMap
+
+    monkeypatch.setattr(OnlineSearchThenDock, "slice_frames", True)
+
+    def no_ray_sensor(self, pose):
+        raise AssertionError("the ray sensor was used with depth frames")
+
+    monkeypatch.setattr(OnlineMap, "_ray_sensor", no_ray_sensor)
+    spec = _spec(tiny_scene, tiny_bundle, seed=1)
+    a, b = play_episode(spec), play_episode(spec)
+    counts = [s.known_cells for s in a.steps]
+    assert counts[-1] > counts[0] and [s.pose for s in a.steps] == [s.pose for s in b.steps]
