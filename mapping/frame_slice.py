@@ -11,7 +11,14 @@ stage (`mapping.slice.slice_reconstruction`):
 
 - OCCLUSION: `band_triangles` clipped to ``floor_z + band_m``, `rasterise_triangles` with
   `min_points_per_cell` and `surface_offset_m`;
-- observed: `observed_extent` of the frame's vertices (any height) with `observed_close_cells`.
+- observed: `observed_extent` of the frame's vertices (any height) with `observed_close_cells`;
+- open floor (the one addition, `floor_and_raised`): cells the frame's surfaces touch only at floor
+  height (within `FLOOR_TOLERANCE_M`) and nowhere from there up to the band's top. The whole-scene
+  slice marks EMPTY only the footprint of the positions stood on, and leaves every other seen floor
+  cell CANDIDATE, which is harmless when every position is known; online, the floor seen beyond
+  the known positions would stay CANDIDATE (furniture to the planner and the walking-distance map
+  of `docking.frontier`: on the medium preset 530-760 cells of the bundle's EMPTY cells per episode),
+  so the online map counts open floor as EMPTY too.
 
 What the whole-scene slice adds — EMPTY from the footprint of positions stood on, CANDIDATE for
 the observed cells that are neither, the solids' unseen insides — needs every frame or every pose,
@@ -81,17 +88,32 @@ def frame_mesh(
     return world[used], remap[tris].astype(np.int64)
 
 
+#: Surfaces within this of the floor height are floor (depth noise, a rug), metres.
+FLOOR_TOLERANCE_M = 0.1
+
+
+def floor_and_raised(vertices_m: np.ndarray, triangles: np.ndarray, floor_z_m: float, top_z_m: float, spec: GridSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(floor, raised): bool (rows, cols) cells touched by the mesh's floor-height part
+    (``floor_z_m`` ± `FLOOR_TOLERANCE_M`), and by any of it between there and `top_z_m` (world
+    metres). Open floor is ``floor & ~raised`` over every frame: floor seen with nothing on it."""
+    lo, hi = floor_z_m - FLOOR_TOLERANCE_M, floor_z_m + FLOOR_TOLERANCE_M
+    floor = rasterise_triangles(*band_triangles(vertices_m, triangles, lo, hi), spec)
+    raised = rasterise_triangles(*band_triangles(vertices_m, triangles, hi + 1e-6, top_z_m), spec)
+    return floor, raised
+
+
 def slice_frame(
     vertices_m: np.ndarray, triangles: np.ndarray, floor_z_m: float, spec: GridSpec, cfg: SliceConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """(occlusion, observed): bool (rows, cols) masks of one frame's mesh on the grid `spec` (see the module)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(occlusion, observed, floor, raised): bool (rows, cols) masks of one frame's mesh on the
+    grid `spec` (see the module; `floor_and_raised`, up to the band's top)."""
     z_lo, z_hi = floor_z_m + cfg.band_m[0], floor_z_m + cfg.band_m[1]
     bv, bt = band_triangles(vertices_m, triangles, z_lo, z_hi)
     occ = rasterise_triangles(bv, bt, spec, cfg.min_points_per_cell, cfg.surface_offset_m)
     if len(vertices_m) == 0:
-        return occ, occ.copy()
+        return occ, occ.copy(), occ.copy(), occ.copy()
     observed = observed_extent(np.asarray(vertices_m, dtype=np.float64), spec, cfg.observed_close_cells) | occ
-    return occ, observed
+    return (occ, observed, *floor_and_raised(vertices_m, triangles, floor_z_m, z_hi, spec))
 
 
 #: Every this many depth pixels (in rows and columns) become a mesh vertex: 320x180 frames give
@@ -100,7 +122,7 @@ def slice_frame(
 FRAME_STRIDE = 4
 
 
-def frame_slicer(bundle, depth_of: Callable[[str], np.ndarray | None]) -> Callable[[int], tuple[np.ndarray, np.ndarray]]:
+def frame_slicer(bundle, depth_of: Callable[[str], np.ndarray | None]) -> Callable[[int], tuple[np.ndarray, ...]]:
     """pose → `slice_frame`'s masks of its depth frame, with the bundle's own build settings: its
     slice config, floor, and the reconstruction's depth range (`mapping.bundle.MapBundle`;
     `depth_of`: image name → depth metres or None). A pose without a depth frame observes nothing."""
@@ -111,11 +133,11 @@ def frame_slicer(bundle, depth_of: Callable[[str], np.ndarray | None]) -> Callab
     rec = from_dict(ReconstructConfig, bundle.config.get("reconstruct", {}), "reconstruct.")
     spec, names = bundle.grid.spec, bundle.pose_graph.image_names
 
-    def masks(pose: int) -> tuple[np.ndarray, np.ndarray]:
+    def masks(pose: int) -> tuple[np.ndarray, ...]:
         depth = depth_of(names[pose])
         if depth is None:
             nothing = np.zeros(spec.shape, dtype=bool)
-            return nothing, nothing.copy()
+            return nothing, nothing.copy(), nothing.copy(), nothing.copy()
         v, t = frame_mesh(depth, bundle.camera_poses[pose], bundle.intrinsics, (rec.depth_min_m, rec.depth_max_m), FRAME_STRIDE)
         return slice_frame(v, t, bundle.floor_z_m, spec, cfg)
 

@@ -10,7 +10,10 @@ Rays are sampled every half cell, so a cell is revealed when a sample falls in i
 
 With depth frames (`OnlineMap.frames` set), the frame at a visited pose is sliced instead, by the
 same z-band rules as `pomp-build-map` (`mapping.frame_slice`): band cells OCCLUSION, the cells of
-the frame's surfaces CANDIDATE, the footprint of the known poses' positions EMPTY; the cells seen
+the frame's surfaces CANDIDATE, the footprint of the known poses' positions EMPTY, and — the one
+addition, stated — open floor EMPTY (cells any frame saw only at floor height and none saw
+anything on; without it the floor beyond the known positions stays CANDIDATE: furniture to the
+planner and the walking-distance map, medium preset SR 0.55 against the ray sensor's 0.85); the cells seen
 for the belief are the CANDIDATE cells the pose's rays reach on the agent's map. The true grid is
 then read by nobody.
 
@@ -98,8 +101,8 @@ class OnlineMap:
         known: bool (N,) poses stood on or one move from one, and every view of their spots.
         changed_at: int64 (rows*cols,) the `version` at which each cell was last revealed (-1: never).
         version: how many times `observe` changed the map (revealed cells or learnt moves).
-        frames: None for the simulated ray sensor; else pose → (occlusion, observed) bool
-            (rows, cols) masks of its depth frame sliced by the z-band (`mapping.frame_slice`).
+        frames: None for the simulated ray sensor; else pose → (occlusion, observed, floor, raised)
+            bool (rows, cols) masks of its depth frame sliced by the z-band (`mapping.frame_slice`).
         footprint_radius_m: with `frames`, cells within this of a known pose's position are
             EMPTY unless OCCLUSION (the slice config's `footprint_radius_m`), metres.
     """
@@ -124,6 +127,8 @@ class OnlineMap:
         self._occ = np.zeros(self.truth.spec.shape, dtype=bool)
         self._observed = np.zeros(self.truth.spec.shape, dtype=bool)
         self._foot = np.zeros(self.truth.spec.shape, dtype=bool)
+        self._floor = np.zeros(self.truth.spec.shape, dtype=bool)  # some frame saw floor there
+        self._raised = np.zeros(self.truth.spec.shape, dtype=bool)  # some frame saw something on it
         self._footprinted = np.zeros(0, dtype=self.graph.position_id.dtype)
         self._fans: dict[int, RayFan] = {}
         self._views: dict[int, tuple[int, np.ndarray]] = {}
@@ -186,11 +191,14 @@ class OnlineMap:
     def _sliced_frame(self, pose: int) -> tuple[np.ndarray, np.ndarray]:
         """The depth frame sliced by the z-band (`mapping.frame_slice`), accumulated with the
         whole-scene slice's precedence: observed cells CANDIDATE, band cells OCCLUSION, the
-        footprint of the known poses' positions EMPTY unless OCCLUSION."""
+        footprint of the known poses' positions EMPTY unless OCCLUSION; open floor EMPTY unless
+        OCCLUSION or some frame saw anything on it (a cell is floor only if every frame agrees)."""
         spec = self.truth.spec
-        occ, observed = self.frames(pose)
+        occ, observed, floor, raised = self.frames(pose)
         self._occ |= occ
         self._observed |= observed
+        self._raised |= raised
+        self._floor |= floor
         new_spots = np.setdiff1d(np.unique(self.graph.position_id[self.known]), self._footprinted)
         if new_spots.size:
             at = np.isin(self.graph.position_id, new_spots)
@@ -199,7 +207,7 @@ class OnlineMap:
         labels = np.full(spec.shape, _UNKNOWN, dtype=np.uint8)
         labels[self._observed] = Label.CANDIDATE
         labels[self._occ] = _OCC
-        labels[self._foot & ~self._occ] = _EMPTY
+        labels[(self._foot | (self._floor & ~self._raised)) & ~self._occ] = _EMPTY
         changed = np.flatnonzero(labels.ravel() != self.labels.ravel())
         self.labels[...] = labels
         fan = self.fan(pose)

@@ -45,12 +45,35 @@ def test_slice_marks_the_band_as_occlusion_and_every_surface_as_observed():
     depth = np.full((48, 64), 2.0)
     v, t = frame_mesh(depth, T, K, (0.2, 4.0), stride=2)
     cfg = SliceConfig(band_m=(0.95, 1.25), surface_offset_m=0.03)
-    occ, observed = slice_frame(v, t, 0.0, SPEC, cfg)  # floor at z = 0: the band is z in [0.95, 1.25]
+    occ, observed, _, _ = slice_frame(v, t, 0.0, SPEC, cfg)  # floor at z = 0: the band is z in [0.95, 1.25]
     centres = SPEC.cell_to_world(np.argwhere(occ))
     assert occ.any() and (np.abs(centres[:, 0] - 2.05) < 0.06).all()  # the wall's cells, pushed into the solid
     assert (observed | ~occ).all() and observed.sum() >= occ.sum()
-    occ_low, _ = slice_frame(v, t, 5.0, SPEC, cfg)  # the band far above the wall's top: nothing occludes
+    occ_low = slice_frame(v, t, 5.0, SPEC, cfg)[0]  # the band far above the wall's top: nothing occludes
     assert not occ_low.any()
+
+
+def test_open_floor_is_floor_seen_with_nothing_on_it():
+    """A camera 1 m up, pitched 40° down, over a floor with a box top 0.5 m high on it: the floor's
+    cells are floor, the box's cells raised, and no cell under the box is open floor."""
+    c, s = np.cos(np.deg2rad(40.0)), np.sin(np.deg2rad(40.0))
+    pose = np.eye(4)
+    pose[:3, :3] = np.array([[0, -s, c], [-1, 0, 0], [0, -c, -s]])  # columns: camera x, y, z in the world
+    pose[:3, 3] = (0.0, 0.0, 1.0)
+    rr, cc = np.mgrid[0:48, 0:64]
+    ray = np.stack([(cc - K.cx) / K.fx, (rr - K.cy) / K.fy, np.ones((48, 64))], -1) @ pose[:3, :3].T  # world, per metre of z-depth
+    down = ray[..., 2] < -1e-3
+    depth = np.where(down, 1.0 / np.where(down, -ray[..., 2], 1.0), 0.0)  # the floor z = 0
+    top = np.where(down, 0.5 / np.where(down, -ray[..., 2], 1.0), 0.0)  # the plane z = 0.5
+    hit = ray * top[..., None] + pose[:3, 3]
+    on_box = down & (hit[..., 0] > 1.0) & (hit[..., 0] < 1.3) & (np.abs(hit[..., 1]) < 0.3)
+    depth[on_box] = top[on_box]
+    v, t = frame_mesh(depth, pose, K, (0.2, 4.0), stride=1)
+    floor, raised = slice_frame(v, t, 0.0, SPEC, SliceConfig())[2:]
+    open_ = SPEC.cell_to_world(np.argwhere(floor & ~raised))
+    box = SPEC.cell_to_world(np.argwhere(raised))
+    assert len(open_) > 20 and len(box) > 2 and (np.abs(box[:, 1]) < 0.4).all() and ((box[:, 0] > 0.9) & (box[:, 0] < 1.4)).all()
+    assert not ((np.abs(open_[:, 1]) < 0.25) & (open_[:, 0] > 1.0) & (open_[:, 0] < 1.3)).any()
 
 
 def test_online_map_from_sliced_frames_agrees_with_the_bundle(tiny_bundle):
@@ -63,7 +86,8 @@ def test_online_map_from_sliced_frames_agrees_with_the_bundle(tiny_bundle):
     lab, truth = m.labels.ravel(), bundle.grid.labels.ravel()
     assert changed.size > 0 and m.n_known_cells > changed.size  # more views, more cells
     empty = lab == Label.EMPTY
-    assert empty.any() and (truth[empty] == Label.EMPTY).all()  # footprint of known poses: free in the bundle too
+    # the footprint of known poses, and open floor (the bundle calls floor away from every position CANDIDATE)
+    assert empty.any() and (truth[empty] != Label.OCCLUSION).all() and (truth[empty] == Label.EMPTY).mean() > 0.5
     occ = lab == Label.OCCLUSION
     assert occ.sum() > 10 and (truth[occ] == Label.OCCLUSION).mean() > 0.5  # band cells: mostly the bundle's walls
     assert (lab[seen] == Label.CANDIDATE).all()
