@@ -14,8 +14,12 @@ the frame's surfaces CANDIDATE, the footprint of the known poses' positions EMPT
 addition, stated — open floor EMPTY (cells any frame saw only at floor height and none saw
 anything on; without it the floor beyond the known positions stays CANDIDATE: furniture to the
 planner and the walking-distance map, medium preset SR 0.55 against the ray sensor's 0.85); the cells seen
-for the belief are the CANDIDATE cells the pose's rays reach on the agent's map. The true grid is
-then read by nobody.
+for the belief are the hypothesis cells (CANDIDATE or still UNKNOWN) the pose's rays reach on the
+agent's map once the frame is in — the planner's observation model, the same fan as the ray sensor's
+and the bundle's visibility. UNKNOWN cells count: the frame misses the floor nearer than the
+vertical field of view allows (about 2 m for a camera 1 m up with ±27°), and a fan that skipped
+them left them predicted visible, with their mass, from every pose around (medium preset: floor
+targets never found in 100 moves). The true grid is then read by nobody.
 
 The agent's prediction (`OnlineMap.predicted_view`) marches the same rays on the *agent's* map:
 UNKNOWN cells are see-through, only known OCCLUSION cells stop a ray. What a pose is predicted to
@@ -158,7 +162,8 @@ class OnlineMap:
         Returns (changed, seen): int64 flat cells whose label changed (the ray sensor only reveals
         UNKNOWN cells; sliced frames may also turn a cell seen before into OCCLUSION or EMPTY), and
         int64 flat cells seen (in range, before the first occluder, not OCCLUSION; with sliced
-        frames only cells labelled CANDIDATE) — the cells this frame rules the target in or out of.
+        frames, on the agent's map, neither OCCLUSION nor EMPTY) — the cells this frame rules the
+        target in or out of.
         """
         pose = int(pose)
         nxt = self.graph.next_pose[pose]
@@ -214,7 +219,7 @@ class OnlineMap:
         flat = self.labels.ravel()
         keep = _before_occluder(fan, flat) & fan.far_enough[None, :] & (fan.cells >= 0)
         seen = unique_sorted(fan.cells[keep])
-        return changed, seen[flat[seen] == _CAND]
+        return changed, seen[(flat[seen] != _EMPTY) & (flat[seen] != _OCC)]
 
     def hypothesis_mask(self) -> np.ndarray:
         """bool (rows*cols,) cells the target may be in: not known EMPTY or OCCLUSION."""

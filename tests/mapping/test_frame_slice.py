@@ -82,7 +82,8 @@ def test_online_map_from_sliced_frames_agrees_with_the_bundle(tiny_bundle):
                   frames=frame_slicer(bundle, scene.load_depth_m), footprint_radius_m=0.15)  # fmt: skip
     changed, seen = m.observe(0)
     for p in range(1, 12):  # the start spot's views, turning in place
-        changed2, _ = m.observe(p)
+        _, seen_last = m.observe(p)
+    assert np.array_equal(m.predicted_view(11), seen_last)  # what a visited pose saw is what it is predicted to see
     lab, truth = m.labels.ravel(), bundle.grid.labels.ravel()
     assert changed.size > 0 and m.n_known_cells > changed.size  # more views, more cells
     empty = lab == Label.EMPTY
@@ -90,7 +91,8 @@ def test_online_map_from_sliced_frames_agrees_with_the_bundle(tiny_bundle):
     assert empty.any() and (truth[empty] != Label.OCCLUSION).all() and (truth[empty] == Label.EMPTY).mean() > 0.5
     occ = lab == Label.OCCLUSION
     assert occ.sum() > 10 and (truth[occ] == Label.OCCLUSION).mean() > 0.5  # band cells: mostly the bundle's walls
-    assert (lab[seen] == Label.CANDIDATE).all()
+    # the fan's hypothesis cells: CANDIDATE, or UNKNOWN where the frame showed nothing (the floor below the view)
+    assert ((lab[seen_last] == Label.CANDIDATE) | (lab[seen_last] == Label.UNKNOWN)).all() and (lab[seen_last] == Label.CANDIDATE).any()
     hyp = m.hypothesis_mask()
     assert not hyp[empty | occ].any()
     assert math.isclose(float(np.mean(lab != Label.UNKNOWN)), m.n_known_cells / lab.size)
