@@ -11,9 +11,12 @@ Rays are sampled every half cell, so a cell is revealed when a sample falls in i
 With depth frames (`OnlineMap.frames` set), the frame at a visited pose is sliced instead, by the
 same z-band rules as `pomp-build-map` (`mapping.frame_slice`): band cells OCCLUSION, the cells of
 the frame's surfaces CANDIDATE, the footprint of the known poses' positions EMPTY, and — the one
-addition, stated — open floor EMPTY (cells any frame saw only at floor height and none saw
-anything on; without it the floor beyond the known positions stays CANDIDATE: furniture to the
-planner and the walking-distance map, medium preset SR 0.55 against the ray sensor's 0.85); the cells seen
+addition, stated — open floor EMPTY: cells some frame saw at floor height, with nothing any frame
+saw standing on the floor (`mapping.frame_slice.floor_and_raised`) or OCCLUSION within the
+footprint radius (where the robot could stand: the floor in a 0.4 m gap between a sofa and a table
+is not open, and a walking-distance map through it sends the robot to poses that are not there).
+Without it the floor beyond the known positions stays CANDIDATE: furniture to the planner and the
+walking-distance map (medium preset SR 0.55 against the ray sensor's 0.85). The cells seen
 for the belief are the hypothesis cells (CANDIDATE or still UNKNOWN) the pose's rays reach on the
 agent's map once the frame is in — the planner's observation model, the same fan as the ray sensor's
 and the bundle's visibility. UNKNOWN cells count: the frame misses the floor nearer than the
@@ -133,6 +136,7 @@ class OnlineMap:
         self._foot = np.zeros(self.truth.spec.shape, dtype=bool)
         self._floor = np.zeros(self.truth.spec.shape, dtype=bool)  # some frame saw floor there
         self._raised = np.zeros(self.truth.spec.shape, dtype=bool)  # some frame saw something on it
+        self._disc: np.ndarray | None = None  # the footprint disc as a structuring element (`_near`)
         self._footprinted = np.zeros(0, dtype=self.graph.position_id.dtype)
         self._fans: dict[int, RayFan] = {}
         self._views: dict[int, tuple[int, np.ndarray]] = {}
@@ -212,7 +216,7 @@ class OnlineMap:
         labels = np.full(spec.shape, _UNKNOWN, dtype=np.uint8)
         labels[self._observed] = Label.CANDIDATE
         labels[self._occ] = _OCC
-        labels[(self._foot | (self._floor & ~self._raised)) & ~self._occ] = _EMPTY
+        labels[(self._foot | (self._floor & ~self._near(self._raised | self._occ))) & ~self._occ] = _EMPTY
         changed = np.flatnonzero(labels.ravel() != self.labels.ravel())
         self.labels[...] = labels
         fan = self.fan(pose)
@@ -220,6 +224,18 @@ class OnlineMap:
         keep = _before_occluder(fan, flat) & fan.far_enough[None, :] & (fan.cells >= 0)
         seen = unique_sorted(fan.cells[keep])
         return changed, seen[(flat[seen] != _EMPTY) & (flat[seen] != _OCC)]
+
+    def _near(self, mask: np.ndarray) -> np.ndarray:
+        """bool (rows, cols): cells whose square overlaps the footprint disc around a cell of `mask`
+        (`mapping.slice.footprint_mask`'s rule, centred on the cell's centre)."""
+        from scipy.ndimage import binary_dilation
+
+        if self._disc is None:
+            s = self.truth.spec.cell_size_m
+            k = int(np.ceil(self.footprint_radius_m / s)) + 1
+            small = GridSpec((0.0, 0.0), s, (2 * k + 1, 2 * k + 1))
+            self._disc = footprint_mask(small, np.array([[(k + 0.5) * s, (k + 0.5) * s]]), self.footprint_radius_m)
+        return binary_dilation(mask, structure=self._disc) if mask.any() else mask.copy()
 
     def hypothesis_mask(self) -> np.ndarray:
         """bool (rows*cols,) cells the target may be in: not known EMPTY or OCCLUSION."""

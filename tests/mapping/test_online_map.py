@@ -63,3 +63,27 @@ def test_known_graph_blocks_the_moves_of_poses_not_stood_on():
     kg = m.known_graph()
     fwd = ACTION_NAMES.index("forward")
     assert kg.next_pose[0, fwd] == 1 and (kg.next_pose[1] == BLOCKED).all()
+
+
+def test_sliced_frames_open_floor_is_empty_only_clear_of_anything_raised():
+    """Frames as masks: floor seen over the whole corridor, a box (raised) at one cell and the wall
+    (band, OCCLUSION) at column 15. Open floor is EMPTY except within the footprint of the box or
+    the wall; the box's neighbours stay CANDIDATE; the seen cells are the fan's hypothesis cells."""
+    truth, graph = _world()
+    shape = truth.spec.shape
+    occ = np.zeros(shape, dtype=bool)
+    occ[:, 15] = True
+    floor = np.zeros(shape, dtype=bool)
+    floor[:, :15] = True
+    raised = np.zeros(shape, dtype=bool)
+    raised[2, 8] = True
+    observed = floor | occ | raised
+    m = OnlineMap(truth, graph, math.radians(60), (0.3, 4.0), frames=lambda pose: (occ, observed, floor, raised & (pose == 0)))
+    _, seen = m.observe(0)
+    lab = m.labels
+    assert (lab[:, 15] == Label.OCCLUSION).all() and (lab[:, 14] == Label.CANDIDATE).all()  # next to the wall: no room
+    assert (lab[1:4, 7:10] == Label.CANDIDATE).all() and lab[0, 8] == Label.EMPTY  # around the box, and two cells off it
+    assert lab[0, 0] == Label.EMPTY and (lab[:, 16:] == Label.UNKNOWN).all()
+    assert set(lab.ravel()[seen]) <= {Label.CANDIDATE, Label.UNKNOWN}
+    m.observe(1)  # a later frame that does not see the box does not clear it
+    assert (m.labels[1:4, 7:10] == Label.CANDIDATE).all()
