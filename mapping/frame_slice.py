@@ -13,7 +13,8 @@ stage (`mapping.slice.slice_reconstruction`):
   `min_points_per_cell` and `surface_offset_m`;
 - observed: `observed_extent` of the frame's vertices (any height) with `observed_close_cells`;
 - open floor (the one addition, `floor_and_raised`): cells the frame's surfaces touch only at floor
-  height (within `FLOOR_TOLERANCE_M`) and nowhere from there up to the band's top. The whole-scene
+  height (within `FLOOR_TOLERANCE_M`) and nowhere from there up to the band's top (skirts bridging
+  depth edges count by their vertices only). The whole-scene
   slice marks EMPTY only the footprint of the positions stood on, and leaves every other seen floor
   cell CANDIDATE, which is harmless when every position is known; online, the floor seen beyond
   the known positions would stay CANDIDATE (furniture to the planner and the walking-distance map
@@ -93,13 +94,27 @@ FLOOR_TOLERANCE_M = 0.1
 
 
 def floor_and_raised(vertices_m: np.ndarray, triangles: np.ndarray, floor_z_m: float, top_z_m: float, spec: GridSpec) -> tuple[np.ndarray, np.ndarray]:
-    """(floor, raised): bool (rows, cols) cells touched by the mesh's floor-height part
-    (``floor_z_m`` ± `FLOOR_TOLERANCE_M`), and by any of it between there and `top_z_m` (world
-    metres). Open floor is ``floor & ~raised`` over every frame: floor seen with nothing on it."""
-    lo, hi = floor_z_m - FLOOR_TOLERANCE_M, floor_z_m + FLOOR_TOLERANCE_M
-    floor = rasterise_triangles(*band_triangles(vertices_m, triangles, lo, hi), spec)
-    raised = rasterise_triangles(*band_triangles(vertices_m, triangles, hi + 1e-6, top_z_m), spec)
-    return floor, raised
+    """(floor, raised): bool (rows, cols) cells where the mesh shows the floor (``floor_z_m`` ±
+    `FLOOR_TOLERANCE_M`), and where it shows anything between there and `top_z_m` (world metres).
+    Open floor is ``floor & ~raised`` over every frame: floor seen with nothing on it.
+
+    Triangles wholly at floor height, or wholly raised, are rasterised; a triangle with vertices of
+    both kinds counts by its vertices only: at a few metres the mesh bridges a piece of furniture's
+    edge to the floor behind it (depths within `MAX_DEPTH_RATIO`), and rasterised, that skirt
+    would mark the free floor behind the furniture raised.
+    """
+    v = np.asarray(vertices_m, dtype=np.float64)
+    z = v[:, 2] - floor_z_m
+    at_floor = np.abs(z) <= FLOOR_TOLERANCE_M
+    up = (z > FLOOR_TOLERANCE_M) & (z <= top_z_m - floor_z_m)
+    t = np.asarray(triangles, dtype=np.int64)
+    out = []
+    for kind in (at_floor, up):
+        cells = rasterise_triangles(v, t[kind[t].all(1)], spec)
+        rc = spec.world_to_cell(v[kind, :2])
+        cells.ravel()[spec.flat_index(rc[spec.contains(rc)])] = True
+        out.append(cells)
+    return out[0], out[1]
 
 
 def slice_frame(

@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from mapping.build_config import SliceConfig
-from mapping.frame_slice import frame_mesh, frame_slicer, slice_frame
+from mapping.frame_slice import floor_and_raised, frame_mesh, frame_slicer, slice_frame
 from mapping.grid import GridSpec, Label
 from mapping.intrinsics import CameraIntrinsics
 from mapping.online_map import OnlineMap
@@ -74,6 +74,18 @@ def test_open_floor_is_floor_seen_with_nothing_on_it():
     box = SPEC.cell_to_world(np.argwhere(raised))
     assert len(open_) > 20 and len(box) > 2 and (np.abs(box[:, 1]) < 0.4).all() and ((box[:, 0] > 0.9) & (box[:, 0] < 1.4)).all()
     assert not ((np.abs(open_[:, 1]) < 0.25) & (open_[:, 0] > 1.0) & (open_[:, 0] < 1.3)).any()
+
+
+def test_a_skirt_bridging_furniture_to_the_floor_counts_by_its_vertices():
+    """A box top 0.45 m up at x 1.0-1.2 m, and a skirt triangle from its far edge down to the
+    floor at x = 2.0 m (a depth edge the mesh bridged): the floor between is not raised."""
+    v = np.array([[1.0, 0.0, 0.45], [1.0, 0.3, 0.45], [1.2, 0.0, 0.45], [1.2, 0.3, 0.45], [2.0, 0.0, 0.0], [2.0, 0.3, 0.0], [2.6, 0.0, 0.0]])
+    t = np.array([[0, 2, 1], [1, 2, 3], [2, 4, 3], [4, 6, 5]])
+    floor, raised = floor_and_raised(v, t, 0.0, 1.25, SPEC)
+    x = SPEC.cell_to_world(np.argwhere(raised))[:, 0]
+    assert raised.any() and (x < 1.3).all()  # the box only, not the floor the skirt spans
+    xf = SPEC.cell_to_world(np.argwhere(floor))[:, 0]
+    assert (xf > 1.9).all() and xf.max() > 2.4  # the floor triangle, rasterised
 
 
 def test_online_map_from_sliced_frames_agrees_with_the_bundle(tiny_bundle):
