@@ -63,6 +63,9 @@ class OnlineSearchThenDock:
     learn_blocked_moves = False
 
     #: Slice depth frames by the z-band where the scene has them (False: the simulated ray sensor everywhere).
+    #: Off by default: measured (seed 0, gt detector, AVDB, 40 episodes; tiny 30) sliced vs ray sensor, SR
+    #: tiny 0.90 vs 0.77, easy 0.95 vs 0.95, medium 0.75 vs 0.85, hard 0.80 vs 0.95 (hard: mostly docking
+    #: failures after a detection), and the frame's slicing costs ~15-40 ms a step against ~6 ms.
     slice_frames = False
 
     def __init__(self, ctx: EpisodeContext) -> None:
