@@ -38,20 +38,10 @@ def project_point(xyz_world: np.ndarray, T_world_cam: np.ndarray, intrinsics: Ca
 SEEN, HIDDEN, UNKNOWN = 1, 0, -1
 
 
-def depth_confirms_view(
-    xyz_world: np.ndarray,
-    candidates: np.ndarray,
-    camera_poses: np.ndarray,
-    intrinsics: CameraIntrinsics,
-    load_depth_m: Callable[[int], np.ndarray | None],
-    tolerance_m: float = 0.15,
-    window_px: int = 2,
-    extent_m: float = 0.05,
-) -> np.ndarray:
-    """bool (len(candidates),): whether each candidate pose's depth frame shows the point
-    (`depth_view_states` is `SEEN`; a hole is not a confirmation)."""
-    states = depth_view_states(xyz_world, candidates, camera_poses, intrinsics, load_depth_m, tolerance_m, window_px, extent_m)
-    return states == SEEN
+def depth_confirms_view(xyz_world: np.ndarray, candidates: np.ndarray, *frames: object, **check: float) -> np.ndarray:
+    """bool (len(candidates),): whether each candidate pose's depth frame shows the point: the
+    arguments of `depth_view_states`, its answer `SEEN` (a hole is not a confirmation)."""
+    return depth_view_states(xyz_world, candidates, *frames, **check) == SEEN  # type: ignore[arg-type]
 
 
 def depth_view_states(
