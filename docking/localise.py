@@ -148,11 +148,12 @@ def localise_in_box_core(
     the object's apparent width) was tried and dropped: docking's destination rule expects the
     nearest surface point, and on the tiny synthetic scene it sent docking past the success set.
     """
+    _check_percentile(percentile)
     core = _core_box(box, core_margin)
     n_core = _window_px(np.asarray(depth_m).shape, core, intrinsics)
-    n_valid = int(backproject_box(depth_m, core, intrinsics, depth_range_m).shape[0])
-    xyz = localise_from_depth(depth_m, core, intrinsics, T_world_cam, percentile, depth_range_m) if n_valid else None
-    return DepthReading(xyz, n_core, n_valid)
+    pts = backproject_box(depth_m, core, intrinsics, depth_range_m)
+    xyz = _ranked_point_world(pts, T_world_cam, percentile) if pts.shape[0] else None
+    return DepthReading(xyz, n_core, int(pts.shape[0]))
 
 
 def localise_from_depth(
@@ -176,11 +177,21 @@ def localise_from_depth(
         depth_range_m: valid depth readings, metres.
         min_valid_px: fewer valid pixels than this gives None.
     """
-    if not 0.0 <= percentile <= 100.0:
-        raise ValueError(f"percentile must lie in [0, 100], got {percentile}")
+    _check_percentile(percentile)
     pts = backproject_box(depth_m, box, intrinsics, depth_range_m)
     if pts.shape[0] < max(1, min_valid_px):
         return None
+    return _ranked_point_world(pts, T_world_cam, percentile)
+
+
+def _check_percentile(percentile: float) -> None:
+    if not 0.0 <= percentile <= 100.0:
+        raise ValueError(f"percentile must lie in [0, 100], got {percentile}")
+
+
+def _ranked_point_world(pts: np.ndarray, T_world_cam: np.ndarray, percentile: float) -> np.ndarray:
+    """World float64 (3,) point of the camera-frame `pts` (M >= 1, 3) at `percentile` of their
+    ranges from the camera (0 = the closest); the callers check `percentile`."""
     rng = np.linalg.norm(pts, axis=1)
     k = int(math.floor(percentile / 100.0 * (pts.shape[0] - 1)))
     # Stable order (range, then pixel order) so equal ranges give a reproducible point.
