@@ -38,10 +38,11 @@ def project_point(xyz_world: np.ndarray, T_world_cam: np.ndarray, intrinsics: Ca
 SEEN, HIDDEN, UNKNOWN = 1, 0, -1
 
 
-def depth_confirms_view(xyz_world: np.ndarray, candidates: np.ndarray, *frames: object, **check: float) -> np.ndarray:
-    """bool (len(candidates),): whether each candidate pose's depth frame shows the point: the
-    arguments of `depth_view_states`, its answer `SEEN` (a hole is not a confirmation)."""
-    return depth_view_states(xyz_world, candidates, *frames, **check) == SEEN  # type: ignore[arg-type]
+def depth_confirms_view(xyz_world: np.ndarray, candidates: np.ndarray, camera_poses: np.ndarray, intrinsics: CameraIntrinsics,
+                        load_depth_m: Callable[[int], np.ndarray | None], **tolerances: float) -> np.ndarray:
+    """bool (len(candidates),): whether each candidate pose's depth frame shows the point
+    (`depth_view_states` is `SEEN`, with its `tolerances`; a hole is not a confirmation)."""
+    return depth_view_states(xyz_world, candidates, camera_poses, intrinsics, load_depth_m, **tolerances) == SEEN
 
 
 def depth_view_states(
