@@ -186,9 +186,12 @@ def write_report(out: Path, experiment: Experiment, plan: Sequence[PlannedEpisod
     e = experiment
     kinds = sweep_kinds(e.sweep)
     scenes = [SceneColumn(p.scene, p.difficulty) for p in plan]
-    blocks = [(k, r, results_block([row for p, row in zip(plan, rows) if in_sweep(p, k, r)], scenes, e.methods, e.success, context.sources))
-              for k, r in sweep_points(plan, kinds)]
-    main = blocks[0][2] if blocks else results_block(rows, scenes, e.methods, e.success, context.sources)
+    by_kind: dict[str, list[tuple[float, dict[str, Any]]]] = {}  # per kind, its (ratio, results block)s
+    for k, r in sweep_points(plan, kinds):
+        sel = [row for p, row in zip(plan, rows) if in_sweep(p, k, r)]
+        by_kind.setdefault(k, []).append((r, results_block(sel, scenes, e.methods, e.success, context.sources)))
+    first = next(iter(by_kind.values()))[0] if by_kind else None
+    main = first[1] if first else results_block(rows, scenes, e.methods, e.success, context.sources)
     files, notes = write_aos_files(out, plan, rows, e.methods, context.instance_id, kinds)
     results: dict[str, Any] = {
         "protocol": e.protocol, "detector": e.detector, "seed": e.seed, "methods": list(e.methods), "episodes_per_scene": e.episodes,
@@ -198,29 +201,30 @@ def write_report(out: Path, experiment: Experiment, plan: Sequence[PlannedEpisod
     }
     if notes:
         results["notes"] = notes
-    if blocks:
-        results["detector"] = f"{e.detector} with {e.sweep} ratio {blocks[0][1]:g}"
-        per_kind = [sweep_block(k, e.detector, [(r, b) for kk, r, b in blocks if kk == k]) for k in kinds]
-        results["sweep"] = per_kind[0] if len(kinds) == 1 else per_kind
+    if first:
+        results["detector"] = f"{e.detector} with {e.sweep} ratio {first[0]:g}"
+        per_kind = [sweep_block(k, e.detector, points) for k, points in by_kind.items()]
+        results["sweep"] = per_kind[0] if len(per_kind) == 1 else per_kind
     atomic_write_json(out / "results.json", results)
     files["results"] = out / "results.json"
     label = CRITERION_LABELS[e.success]
-    if blocks:
-        table = "\n".join(table_markdown(b, e.methods, f"{SWEEP_KINDS[k]} {r:g}, {label}") for k, r, b in blocks)
+    if by_kind:
+        table = "\n".join(table_markdown(b, e.methods, f"{SWEEP_KINDS[k]} {r:g}, {label}") for k, points in by_kind.items() for r, b in points)
     else:
         table = table_markdown(main, e.methods, f"{e.protocol} protocol, detector {e.detector}, {label}")
     atomic_write_text(out / "table.md", table + sources_markdown(main))
     files["table"] = out / "table.md"
-    files.update(_write_sweep_and_rrd(out, e, blocks, main, rows, rrd))
+    files.update(_write_sweep_and_rrd(out, e, by_kind, main, rows, rrd))
     return results, files
 
 
-def _write_sweep_and_rrd(out: Path, e: Experiment, blocks: list, main: dict[str, Any], rows: Sequence[dict[str, str]], rrd: bool) -> dict[str, Path]:
+def _write_sweep_and_rrd(out: Path, e: Experiment, by_kind: dict[str, list[tuple[float, dict[str, Any]]]], main: dict[str, Any],
+                         rows: Sequence[dict[str, str]], rrd: bool) -> dict[str, Path]:
     files: dict[str, Path] = {}
     srows = None
-    if blocks:
+    if by_kind:
         model = sweep_noise_model(e.detector)
-        srows = [row for k in sweep_kinds(e.sweep) for row in sweep_rows(k, [(r, b) for kk, r, b in blocks if kk == k], e.methods, model)]
+        srows = [row for k, points in by_kind.items() for row in sweep_rows(k, points, e.methods, model)]
         atomic_write_text(out / "sweep.csv", sweep_csv_text(srows))
         from pipelines.viz.sweep_plot import plot_sweep
 
