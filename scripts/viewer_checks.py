@@ -95,17 +95,26 @@ def count_line(name: str, n: int, at_least: int) -> tuple[bool, str]:
     return n >= at_least, f"{name}: {n} px (want >= {at_least})"
 
 
-def check_run(shot: np.ndarray, boxes: dict[str, Box], methods: list[str]) -> list[tuple[bool, str]]:
-    from pipelines.viz.palette import LABEL_COLOURS, OVERLAY
+def grid_view_lines(view: np.ndarray, name: str, classes: str) -> tuple[np.ndarray | None, list[tuple[bool, str]]]:
+    """The grid inside a map view (None if it draws none) and the lines checking that it does and
+    that every known label class shows (`classes` prefixes their names)."""
+    from pipelines.viz.palette import LABEL_COLOURS
 
-    out = []
-    m = crop(shot, boxes["map"])
-    box = map_box(m)
-    out.append((box is not None, "map view draws the grid"))
-    if box is not None:
-        g = crop(m, box)
-        out += [count_line(f"map view, grid class {lab.name.lower()}", int(near(g, LABEL_COLOURS[lab], 6).sum()), 100) for lab in LABEL_COLOURS
-                if lab.name != "UNKNOWN"]
+    box = map_box(view)
+    out = [(box is not None, f"{name} view draws the grid")]
+    if box is None:
+        return None, out
+    g = crop(view, box)
+    out += [count_line(f"{name} view, {classes}{lab.name.lower()}", int(near(g, LABEL_COLOURS[lab], 6).sum()), 100) for lab in LABEL_COLOURS
+            if lab.name != "UNKNOWN"]
+    return g, out
+
+
+def check_run(shot: np.ndarray, boxes: dict[str, Box], methods: list[str]) -> list[tuple[bool, str]]:
+    from pipelines.viz.palette import OVERLAY
+
+    g, out = grid_view_lines(crop(shot, boxes["map"]), "map", "grid class ")
+    if g is not None:
         out += [count_line(f"map view, {k} over the grid", int(near(g, OVERLAY[k], 30).sum()), 15) for k in ("agent", "trail")]
         g16 = g.astype(np.int16)
         orange = (g16[..., 0] >= 200) & (g16[..., 1] >= 100) & (g16[..., 1] <= 185) & (g16[..., 2] <= 150)
@@ -115,17 +124,13 @@ def check_run(shot: np.ndarray, boxes: dict[str, Box], methods: list[str]) -> li
 
 
 def check_build(shot: np.ndarray, boxes: dict[str, Box], methods: list[str]) -> list[tuple[bool, str]]:
-    from pipelines.viz.palette import LABEL_COLOURS, OVERLAY
+    from pipelines.viz.palette import OVERLAY
 
     three = crop(shot, boxes["3-D"])
     out = [count_line(f"3-D view, {k}", int(near(three, OVERLAY[k], 40).sum()), 20) for k in ("pose_graph_edges", "trajectory")]
-    g = crop(shot, boxes["grid"])
-    box = map_box(g)
-    out.append((box is not None, "grid view draws the grid"))
-    if box is not None:
-        inner = crop(g, box)
-        out += [count_line(f"grid view, class {lab.name.lower()}", int(near(inner, LABEL_COLOURS[lab], 6).sum()), 100) for lab in LABEL_COLOURS
-                if lab.name != "UNKNOWN"]
+    inner, lines = grid_view_lines(crop(shot, boxes["grid"]), "grid", "class ")
+    out += lines
+    if inner is not None:
         out.append(count_line("grid view, pose graph over the grid", int(near(inner, OVERLAY["pose_graph_edges"], 40).sum()), 50))
     v = crop(shot, boxes["visibility"]).astype(np.int16)
     yellow = (v[..., 0] >= 170) & (v[..., 1] >= 170) & (v[..., 2] <= 110)
