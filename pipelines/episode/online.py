@@ -35,7 +35,7 @@ from mapping.posegraph import ACTION_NAMES, BLOCKED
 from mapping.visibility import VisibilityCache
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
-from pipelines.episode.policies import STOP, Decision
+from pipelines.episode.policies import STOP, Decision, ExcludingMoves
 from planning.online import GrowingBelief, plan_known
 
 
@@ -54,6 +54,9 @@ EXPLORE_MOVE_COST_M = 0.3
 EXPLORE_BUDGET_MOVES = 60
 #: The forward-move length assumed before the robot has made or seen one, metres (AVD's lattice).
 DEFAULT_STEP_M = 0.3
+#: Docking destinations tried in one episode, at most: one whose own frame does not show the target
+#: (judged on a map that did not yet know the better views) gives way to the next, count.
+DESTINATION_TRIES = 3
 
 
 class OnlineSearchThenDock:
@@ -86,6 +89,9 @@ class OnlineSearchThenDock:
         self._geo_key: tuple | None = None
         self._geo = np.zeros(0)
         self._goal: int | None = None  # a known pose being approached after docking stopped short
+        self._localised: set[str] = set()  # frames whose detections were localised already
+        self._sees_target = False  # the latest frame has a detection
+        self._tried: set[int] = set()  # destinations reached whose frame did not show the target
         self._step = 0
         self._observe(ctx.start, None)
 
@@ -128,8 +134,11 @@ class OnlineSearchThenDock:
     def _new_docker(self) -> Docker:
         graph = self.map.known_graph()
         self._docked_version = self.map.version
+        moves = MoveGraph(graph, self.ctx.actions)
+        if self._tried:
+            moves = ExcludingMoves(moves, frozenset(self._tried))
         return Docker(graph, self._known_visibility(), self.ctx.bundle.grid.spec, replan=True, config=self.ctx.docking,
-                      move_graph=MoveGraph(graph, self.ctx.actions))  # fmt: skip
+                      move_graph=moves)  # fmt: skip
 
     def _approach(self, pose: int) -> int | None:
         """Approach the target before docking, on the map known so far (the module's rule).
@@ -182,6 +191,11 @@ class OnlineSearchThenDock:
         self._goal = f if steps else None
         self._explore_moves += int(bool(steps))
         return int(steps[0][0]) if steps else None
+
+    def _dock_action(self, pose: int) -> int | None:
+        """The next docking move: approaching the target (`_approach`), else the plan's; None at its destination."""
+        action = self._approach(pose)
+        return self._docker.next_action(pose) if action is None else action
 
     def _step_ahead_distance(self, front: np.ndarray, target_xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
         """float64 (F,) for frontier poses: the nearer to the target (metres) of the pose and the
@@ -236,10 +250,12 @@ class OnlineSearchThenDock:
 
     def perceive(self, step: int, pose: int, image: str, detections: list[Detection]) -> np.ndarray | None:
         self._step = step
+        self._sees_target = bool(detections)
         if step == 0:
             self.growing.update(self.map.hypothesis_mask(), self._seen, int(bool(detections)))
-        if not detections:
-            return None
+        if not detections or image in self._localised:
+            return None  # AVD's frames are fixed: one seen again adds nothing (re-localising it made docking oscillate)
+        self._localised.add(image)
         best = max(detections, key=lambda d: d.score)
         found = self.localiser.localise(image, self.ctx.scene.image(image).T_world_cam, best.box)
         if found is None:
@@ -263,9 +279,13 @@ class OnlineSearchThenDock:
             if self._docked_version != self.map.version and self._estimate is not None:
                 self._docker = self._new_docker()
                 self._docker.on_detection(self._estimate, pose)
-            action = self._approach(pose)
-            if action is None:
-                action = self._docker.next_action(pose)
+            action = self._dock_action(pose)
+            if action is None and not at_end and not self._sees_target and len(self._tried) < DESTINATION_TRIES - 1:
+                # arrived, but this frame does not show the target: the next destination on the map known now
+                self._tried.add(pose)
+                self._docker = self._new_docker()
+                self._docker.on_detection(self._estimate, pose)
+                action = self._dock_action(pose)
             return STOP if action is None or at_end else Decision(action)
         if at_end:
             return STOP
