@@ -17,7 +17,11 @@ revealed CANDIDATE cells keep the mass they had as UNKNOWN cells. This plays the
 belief reinvigoration onto newly revealed cells: the planner's particles are redrawn every step from
 this posterior, so new cells get particles in proportion to their mass. If an observation
 contradicts the whole belief (possible only with a deterministic detector model), the belief
-restarts uniform over the hypothesis cells not yet seen.
+restarts uniform over the hypothesis cells not yet seen. And once the known poses can no longer see
+any of the mass (every cell they see has been seen without a detection, the rest lies where no known
+pose looks: `GrowingBelief.revive`), the belief restarts uniform over the hypothesis cells they do
+see: a detection was missed (AVD's boxes are annotations, not the 2-D line of sight), and without
+this the planner has no value anywhere and wanders.
 
 **Planner.** `plan_known` builds an `ActiveSearchPlanner` each step on the known poses (stood on,
 or one known move away; the moves out of an unvisited pose are unknown, so blocked) and columns =
@@ -80,6 +84,18 @@ class GrowingBelief:
         if fresh.sum() == 0:
             fresh = hypothesis.astype(np.float64)
         self.probs = fresh / fresh.sum()
+        return True
+
+    def revive(self, visible: np.ndarray, hypothesis: np.ndarray, min_mass: float = 1e-6) -> bool:
+        """If the cells `visible` (int64 flat, those known poses are predicted to see) hold less than
+        `min_mass` of the belief, restart it uniform over the hypothesis cells among them (the
+        module's rule); True if it did."""
+        cells = visible[hypothesis[visible]]
+        if cells.size == 0 or float(self.probs[cells].sum()) >= min_mass:
+            return False
+        self.recovered = True
+        self.probs = np.zeros_like(self.probs)
+        self.probs[cells] = 1.0 / cells.size
         return True
 
     def entropy(self) -> float:

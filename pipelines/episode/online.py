@@ -290,6 +290,7 @@ class OnlineSearchThenDock:
         if at_end:
             return STOP
         views = {int(p): self.map.predicted_view(int(p)) for p in np.flatnonzero(self.map.known)}
+        self.growing.revive(np.unique(np.concatenate(list(views.values()))), self.map.hypothesis_mask())
         seed = (int(self.ctx.spec.seed) * 1_000_003 + self._step) % (2**31 - 1)
         st = plan_known(self.map.known_graph(), self.map.known, self.map.visited, views, self.growing.probs, pose, self.ctx.planner, seed)
         # the step's planning time includes the map and belief update of the frame that led here

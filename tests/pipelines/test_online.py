@@ -32,6 +32,20 @@ def test_growing_belief_rule():
     assert np.isclose(b.probs.sum(), 1.0) and b.probs[1] == 0
 
 
+def test_revive_when_known_poses_see_no_mass():
+    """Once every cell the known poses see holds (almost) no mass, the belief restarts uniform over
+    the hypothesis cells among them; while some mass is left there, nothing changes."""
+    b = GrowingBelief(6)
+    b.probs = np.array([0.0, 0.0, 0.0, 0.5, 0.5, 0.0])  # the mass sits where no known pose looks
+    hyp = np.array([True, False, True, True, True, True])  # cell 1 known EMPTY
+    visible = np.array([0, 1, 2], dtype=np.int64)
+    assert b.revive(visible, hyp) and b.recovered
+    assert np.allclose(b.probs, [0.5, 0.0, 0.5, 0.0, 0.0, 0.0])
+    before = b.probs.copy()
+    assert not b.revive(visible, hyp) and np.array_equal(b.probs, before)
+    assert not b.revive(np.array([1], dtype=np.int64), hyp)  # no hypothesis cell in view: nothing to restart on
+
+
 def _spec(tiny_scene, tiny_bundle, i=0, seed=0):
     target, starts = sorted(starts_by_name(tiny_scene).items())[i]
     return EpisodeSpec(str(tiny_bundle), target, starts[0], "pomp-online", "gt", 60, seed)
@@ -89,3 +103,49 @@ def test_sliced_depth_frames_drive_the_episode(tiny_scene, tiny_bundle, monkeypa
     a, b = play_episode(spec), play_episode(spec)
     counts = [s.known_cells for s in a.steps]
     assert counts[-1] > counts[0] and [s.pose for s in a.steps] == [s.pose for s in b.steps]
+
+
+def _first_detection(ctx):
+    """(pose, image, detections) of the first pose, in index order, whose frame detects the target."""
+    for pose in range(ctx.bundle.pose_graph.n_poses):
+        image = ctx.image_of(pose)
+        dets = ctx.detector.detect(image, ctx.target_ids)
+        if dets:
+            return pose, image, dets
+    raise AssertionError("no frame shows the target")
+
+
+def test_a_frame_seen_again_is_not_localised_again(tiny_scene, tiny_bundle):
+    """AVD's frames are fixed: the second time a frame comes, its detection neither re-localises
+    the target nor touches the docking plan."""
+    ctx = EpisodeContext.load(_spec(tiny_scene, tiny_bundle))
+    pol = OnlineSearchThenDock(ctx)
+    pose, image, dets = _first_detection(ctx)
+    assert pol.perceive(1, pose, image, dets) is not None
+    plan = pol.docker.plan
+    assert pol.perceive(2, pose, image, dets) is None
+    assert pol.docker.plan is plan and len(pol.docker.history) == 1
+
+
+def test_a_destination_that_does_not_show_the_target_gives_way(tiny_scene, tiny_bundle):
+    """Reaching a destination whose frame has no detection does not end the episode: docking
+    re-plans to a destination not tried yet, until `DESTINATION_TRIES` destinations were reached."""
+    from pipelines.episode import online
+
+    ctx = EpisodeContext.load(_spec(tiny_scene, tiny_bundle))
+    pol = OnlineSearchThenDock(ctx)
+    pose, image, dets = _first_detection(ctx)
+    pol.perceive(1, pose, image, dets)
+    reached = []
+    for step in range(2, 40):
+        dest = pol.docker.destination
+        pol._goal = None
+        pol.after_move(0, dest, lambda: 0)  # stand on the destination (its frame joins the map)
+        pol.perceive(step, dest, ctx.image_of(dest), [])  # and pretend it shows nothing
+        decision = pol.decide(dest, at_end=False)
+        if decision.action is None:
+            break
+        reached.append(dest)
+        assert pol.docker.destination not in pol._tried
+    assert decision.action is None
+    assert len(pol._tried) == online.DESTINATION_TRIES - 1 and set(pol._tried) <= set(reached)
