@@ -48,6 +48,9 @@ NEAR_GAIN_PER_MOVE_M = 0.03
 NEAREST_VIEW_M = 0.4
 #: A docking destination at most this farther from the target than its vertical-view limit is good enough: stop exploring, metres.
 ACCEPT_SLACK_M = 0.5
+#: The same for an estimate from bearings alone (no depth reading: box-height guesses are tens of per cent off, so a
+#: destination this near is as good as the estimate can tell), metres.
+BEARING_ACCEPT_SLACK_M = 1.5
 #: Each move toward a frontier pose counts as this much distance to the target, metres.
 EXPLORE_MOVE_COST_M = 0.3
 #: Moves spent exploring toward a detected target in one episode, at most.
@@ -85,6 +88,7 @@ class OnlineSearchThenDock:
         self._docker: Docker | None = None
         self._docked_version = -1
         self._estimate: np.ndarray | None = None
+        self._estimate_from_depth = False
         self._explore_moves = 0
         self._geo_key: tuple | None = None
         self._geo = np.zeros(0)
@@ -175,8 +179,9 @@ class OnlineSearchThenDock:
         near = self._step_ahead_distance(front, plan.target_xyz[:2], dist)
         # worth its moves: each one must buy NEAR_GAIN_PER_MOVE_M of distance beyond APPROACH_GAIN_M
         nearer = (near < dist[dest] - APPROACH_GAIN_M - NEAR_GAIN_PER_MOVE_M * hops[front]) & (near >= floor[front])
-        if dist[dest] > floor[dest] + ACCEPT_SLACK_M:  # far: explore toward the viewing region
-            geo = self._geodesic(plan.target_xyz, float(floor[dest]) + ACCEPT_SLACK_M)
+        slack = ACCEPT_SLACK_M if self._estimate_from_depth else BEARING_ACCEPT_SLACK_M
+        if dist[dest] > floor[dest] + slack:  # far: explore toward the viewing region
+            geo = self._geodesic(plan.target_xyz, float(floor[dest]) + slack)
             to_go = frontier_cost(geo, self.map.truth.spec, g.position_xy_m[front], g.heading_rad[front], self._step_m())
             # from inside the region (the agent's own cell, or the frontier pose's), only a nearer view is worth the moves
             spec = self.map.truth.spec
@@ -260,7 +265,7 @@ class OnlineSearchThenDock:
         found = self.localiser.localise(image, self.ctx.scene.image(image).T_world_cam, best.box)
         if found is None:
             return None
-        self._estimate = found.xyz_m
+        self._estimate, self._estimate_from_depth = found.xyz_m, found.from_depth
         if self._docker is None or self._docked_version != self.map.version:
             self._docker = self._new_docker()  # the map grew: plan on what is known now
         self._docker.on_detection(found.xyz_m, pose)
