@@ -6,11 +6,15 @@ pose-graph bundle) and learns the moves out of the pose it stands on. The belief
 state space and the per-step planner are `planning.online` (the rule is documented there). Docking
 is `pomp`'s, on the map known so far: the localiser caps bearings at the known walls, destinations
 are known poses judged by their predicted views, paths run over known moves, and the plan is
-remade whenever the map has grown since it was made.
+remade whenever the map has grown since it was made. A frame seen again is not localised again
+(AVD's frames are fixed; re-reading two views of one object made docking oscillate between their
+box-height guesses). A destination whose own frame does not show the target was judged on a map
+that did not yet know the better views: the next one is tried, up to `DESTINATION_TRIES` in all.
 
 A target detected from afar usually has no good destination among the known poses yet, so docking
 first *explores toward it* (`OnlineSearchThenDock._approach`): until the destination is within
-`ACCEPT_SLACK_M` of the nearest distance the target stays in view from, the agent walks to the
+`ACCEPT_SLACK_M` (`BEARING_ACCEPT_SLACK_M` for an estimate without depth) of the nearest distance
+the target stays in view from, the agent walks to the
 frontier pose (known, not yet stood on) that is cheapest by moves plus geodesic distance, on its own
 map, to the target's viewing region (`docking.frontier`: free-space assumption, furniture and
 walls impassable; learning moves found blocked as obstacles is available, off by default); then it
