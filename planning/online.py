@@ -87,15 +87,14 @@ class GrowingBelief:
         return True
 
     def revive(self, visible: np.ndarray, hypothesis: np.ndarray, min_mass: float = 1e-6) -> bool:
-        """If the cells `visible` (int64 flat, those known poses are predicted to see) hold less than
-        `min_mass` of the belief, restart it uniform over the hypothesis cells among them (the
-        module's rule); True if it did."""
-        cells = visible[hypothesis[visible]]
-        if cells.size == 0 or float(self.probs[cells].sum()) >= min_mass:
+        """If the cells `visible` (bool (n_cells,): those known poses are predicted to see) hold
+        less than `min_mass` of the belief, restart it uniform over the hypothesis cells among them
+        (the module's rule); True if it did."""
+        cells = visible & hypothesis
+        if not cells.any() or float(self.probs[cells].sum()) >= min_mass:
             return False
         self.recovered = True
-        self.probs = np.zeros_like(self.probs)
-        self.probs[cells] = 1.0 / cells.size
+        self.probs = cells / float(cells.sum())
         return True
 
     def entropy(self) -> float:

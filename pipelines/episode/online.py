@@ -298,12 +298,18 @@ class OnlineSearchThenDock:
             return STOP if action is None or at_end else Decision(action)
         if at_end:
             return STOP
+        t0 = time.perf_counter()
         views = {int(p): self.map.predicted_view(int(p)) for p in np.flatnonzero(self.map.known)}
-        self.growing.revive(np.unique(np.concatenate(list(views.values()))), self.map.hypothesis_mask())
+        visible = np.zeros(self.growing.probs.shape[0], dtype=bool)
+        for cells in views.values():
+            visible[cells] = True
+        self.growing.revive(visible, self.map.hypothesis_mask())
         seed = (int(self.ctx.spec.seed) * 1_000_003 + self._step) % (2**31 - 1)
         st = plan_known(self.map.known_graph(), self.map.known, self.map.visited, views, self.growing.probs, pose, self.ctx.planner, seed)
-        # the step's planning time includes the map and belief update of the frame that led here
-        return Decision(st.action, st.value, st.simulations, st.seconds + self._map_seconds, self.growing.entropy())
+        # the step's planning time: the predicted views, the belief and this planning, and the map
+        # and belief update of the frame that led here
+        seconds = time.perf_counter() - t0 + self._map_seconds
+        return Decision(st.action, st.value, st.simulations, seconds, self.growing.entropy())
 
     def after_move(self, action: int, next_pose: int, next_observation: Callable[[], int]) -> None:
         self._observe(next_pose, None if self.phase() == "dock" else next_observation())

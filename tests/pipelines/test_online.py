@@ -38,12 +38,12 @@ def test_revive_when_known_poses_see_no_mass():
     b = GrowingBelief(6)
     b.probs = np.array([0.0, 0.0, 0.0, 0.5, 0.5, 0.0])  # the mass sits where no known pose looks
     hyp = np.array([True, False, True, True, True, True])  # cell 1 known EMPTY
-    visible = np.array([0, 1, 2], dtype=np.int64)
+    visible = np.array([True, True, True, False, False, False])
     assert b.revive(visible, hyp) and b.recovered
     assert np.allclose(b.probs, [0.5, 0.0, 0.5, 0.0, 0.0, 0.0])
     before = b.probs.copy()
     assert not b.revive(visible, hyp) and np.array_equal(b.probs, before)
-    assert not b.revive(np.array([1], dtype=np.int64), hyp)  # no hypothesis cell in view: nothing to restart on
+    assert not b.revive(np.arange(6) == 1, hyp)  # no hypothesis cell in view: nothing to restart on
 
 
 def _spec(tiny_scene, tiny_bundle, i=0, seed=0):
