@@ -17,11 +17,13 @@ revealed CANDIDATE cells keep the mass they had as UNKNOWN cells. This plays the
 belief reinvigoration onto newly revealed cells: the planner's particles are redrawn every step from
 this posterior, so new cells get particles in proportion to their mass. If an observation
 contradicts the whole belief (possible only with a deterministic detector model), the belief
-restarts uniform over the hypothesis cells not yet seen. And once the known poses can no longer see
-any of the mass (every cell they see has been seen without a detection, the rest lies where no known
-pose looks: `GrowingBelief.revive`), the belief restarts uniform over the hypothesis cells they do
-see: a detection was missed (AVD's boxes are annotations, not the 2-D line of sight), and without
-this the planner has no value anywhere and wanders.
+restarts uniform over the hypothesis cells not yet seen. And once the cells the known poses can see
+hold so little mass that finding the target there no longer pays for the walk (the expected reward,
+``found_reward`` times that mass, below `REVIVE_REVISITS` revisits: 0.05 of the mass at the paper's
++1000 / -10), the belief restarts uniform over the hypothesis cells they see
+(`GrowingBelief.revive`): a detection was missed there (AVD's boxes are annotations, not the 2-D
+line of sight), and without this the planner has no value anywhere and wanders. Measured (gt
+detector, AVDB, seed 0): tiny 0.77 → 0.80 with ... (see the README).
 
 **Planner.** `plan_known` builds an `ActiveSearchPlanner` each step on the known poses (stood on,
 or one known move away; the moves out of an unvisited pose are unknown, so blocked) and columns =
@@ -58,6 +60,16 @@ from planning.config import PlannerConfig
 from planning.planner import ActiveSearchPlanner
 
 
+#: `GrowingBelief.revive`'s threshold in revisits: the visible mass must promise at least this many revisits' worth of reward.
+REVIVE_REVISITS = 5.0
+
+
+def revive_mass(config: PlannerConfig) -> float:
+    """The visible mass below which the belief restarts (the module's rule), unitless in (0, 1)."""
+    r = config.rewards
+    return min(1.0, REVIVE_REVISITS * abs(r.revisit_reward) / r.found_reward) if r.found_reward > 0 else 1.0
+
+
 class GrowingBelief:
     """Exact belief over flat grid cells for the unknown-map search (the module's rule)."""
 
@@ -86,7 +98,7 @@ class GrowingBelief:
         self.probs = fresh / fresh.sum()
         return True
 
-    def revive(self, visible: np.ndarray, hypothesis: np.ndarray, min_mass: float = 1e-6) -> bool:
+    def revive(self, visible: np.ndarray, hypothesis: np.ndarray, min_mass: float) -> bool:
         """If the cells `visible` (bool (n_cells,): those known poses are predicted to see) hold
         less than `min_mass` of the belief, restart it uniform over the hypothesis cells among them
         (the module's rule); True if it did."""

@@ -40,7 +40,7 @@ from mapping.visibility import VisibilityCache
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
 from pipelines.episode.policies import STOP, Decision, ExcludingMoves
-from planning.online import GrowingBelief, plan_known
+from planning.online import GrowingBelief, plan_known, revive_mass
 
 
 #: A known pose must be this much nearer the target than a near-enough docking destination to be worth approaching, metres.
@@ -303,7 +303,7 @@ class OnlineSearchThenDock:
         visible = np.zeros(self.growing.probs.shape[0], dtype=bool)
         for cells in views.values():
             visible[cells] = True
-        self.growing.revive(visible, self.map.hypothesis_mask())
+        self.growing.revive(visible, self.map.hypothesis_mask(), revive_mass(self.ctx.planner))
         seed = (int(self.ctx.spec.seed) * 1_000_003 + self._step) % (2**31 - 1)
         st = plan_known(self.map.known_graph(), self.map.known, self.map.visited, views, self.growing.probs, pose, self.ctx.planner, seed)
         # the step's planning time: the predicted views, the belief and this planning, and the map

@@ -11,7 +11,8 @@ from pipelines.episode.context import EpisodeContext
 from pipelines.episode.online import OnlineSearchThenDock
 from pipelines.episode.runner import play_episode
 from pipelines.episode.spec import EpisodeSpec
-from planning.online import GrowingBelief
+from planning.config import PlannerConfig
+from planning.online import GrowingBelief, revive_mass
 from tests.avd_fixtures import starts_by_name
 
 
@@ -39,11 +40,14 @@ def test_revive_when_known_poses_see_no_mass():
     b.probs = np.array([0.0, 0.0, 0.0, 0.5, 0.5, 0.0])  # the mass sits where no known pose looks
     hyp = np.array([True, False, True, True, True, True])  # cell 1 known EMPTY
     visible = np.array([True, True, True, False, False, False])
-    assert b.revive(visible, hyp) and b.recovered
+    assert b.revive(visible, hyp, 1e-6) and b.recovered
     assert np.allclose(b.probs, [0.5, 0.0, 0.5, 0.0, 0.0, 0.0])
     before = b.probs.copy()
-    assert not b.revive(visible, hyp) and np.array_equal(b.probs, before)
-    assert not b.revive(np.arange(6) == 1, hyp)  # no hypothesis cell in view: nothing to restart on
+    assert not b.revive(visible, hyp, 1e-6) and np.array_equal(b.probs, before)
+    assert not b.revive(np.arange(6) == 1, hyp, 1e-6)  # no hypothesis cell in view: nothing to restart on
+    b.probs = np.array([0.01, 0.0, 0.01, 0.49, 0.49, 0.0])  # 2 % in view: below the paper's threshold
+    assert revive_mass(PlannerConfig()) == 0.05
+    assert b.revive(visible, hyp, revive_mass(PlannerConfig())) and np.allclose(b.probs[[0, 2]], 0.5)
 
 
 def _spec(tiny_scene, tiny_bundle, i=0, seed=0):
