@@ -23,8 +23,8 @@ hold so little mass that finding the target there no longer pays for the walk (t
 +1000 / -10), the belief restarts uniform over the hypothesis cells they see
 (`GrowingBelief.revive`): a detection was missed there (AVD's boxes are annotations, not the 2-D
 line of sight), and without this the planner has no value anywhere and wanders. Measured (gt
-detector, AVDB, seed 0, 40 episodes; 30 on tiny), SR without the revive / with it at 1e-6 of the
-mass / at this threshold: tiny 0.77 / 0.80 / 0.83, medium 0.85 / 0.85 / 0.82, easy 0.95 and hard
+detector, AVDB, seed 0, 40 episodes; 30 on tiny), SR without the revive (and without docking's
+destination tries) / with both, the revive at 1e-6 of the mass / at this threshold: tiny 0.77 / 0.80 / 0.83, medium 0.85 / 0.85 / 0.82, easy 0.95 and hard
 0.95 throughout; one episode's luck either way on medium, the wandering gone on tiny.
 
 **Planner.** `plan_known` builds an `ActiveSearchPlanner` each step on the known poses (stood on,
