@@ -235,8 +235,54 @@ class RrdConfig(_Checked):
 
 
 @dataclass(frozen=True)
+class RefineConfig(_Checked):
+    """Pose refinement before integration (`mapping.pose_refine`): one rigid correction per AVD
+    position from point-to-plane ICP between the depth fragments of neighbouring positions and a
+    pose-graph optimisation (Open3D multiway registration)."""
+
+    SECTION: ClassVar[str] = "refine"
+
+    enabled: bool = True
+    """Refine the poses (source ``rgbd`` only); False keeps the scene's poses as read."""
+    voxel_size_m: float = 0.05
+    """Voxel of the downsampled position fragments, metres; 0.01-0.5."""
+    depth_min_m: float = 0.2
+    """Depth readings nearer than this are not used, metres; 0-10, less than `depth_max_m`."""
+    depth_max_m: float = 3.5
+    """Depth readings farther than this are not used (the noisiest, sparsest ones), metres; 0.1-20."""
+    neighbour_radius_m: float = 0.45
+    """Positions whose mean camera centres lie within this in x-y are registered pairwise, metres
+    (AVD's lattice is ~0.3 m: the 8 neighbours); 0.05-5."""
+    max_correspondence_m: tuple[float, float] = (0.125, 0.05)
+    """ICP correspondence distance of the coarse and the fine pass, metres; each 0.005-1."""
+    icp_iterations: int = 30
+    """ICP iterations per pass; 1-1000."""
+    min_fitness: float = 0.3
+    """A pair whose fine ICP matches fewer of the source fragment's points than this fraction
+    gives no edge; 0-1."""
+    min_median_correction_m: float = 0.01
+    """The refined poses replace the scene's only when the median correction of the camera centres
+    reaches this, metres: below it the scene's poses are already as consistent as the
+    registration can tell (its own error on exact poses is ~3-5 mm with 5 cm voxels); 0-1."""
+
+    def __post_init__(self) -> None:
+        self._bound("voxel_size_m", 0.01, 0.5, "m")
+        self._bound("depth_min_m", 0.0, 10.0, "m")
+        self._bound("depth_max_m", 0.1, 20.0, "m")
+        self._require(self.depth_min_m < self.depth_max_m, "depth_min_m", "must be less than refine.depth_max_m")
+        self._bound("neighbour_radius_m", 0.05, 5.0, "m")
+        self._require(len(self.max_correspondence_m) == 2, "max_correspondence_m", "must be [coarse, fine]")
+        self._bound("max_correspondence_m", 0.005, 1.0, "m")
+        self._bound("icp_iterations", 1, 1000)
+        self._bound("min_fitness", 0.0, 1.0)
+        self._bound("min_median_correction_m", 0.0, 1.0, "m")
+
+
+@dataclass(frozen=True)
 class BuildConfig:
     """All of `pomp-build-map`'s configuration."""
+
+    refine: RefineConfig = field(default_factory=RefineConfig)
 
     reconstruct: ReconstructConfig = field(default_factory=ReconstructConfig)
     slice: SliceConfig = field(default_factory=SliceConfig)

@@ -1,0 +1,116 @@
+"""Pose refinement (`mapping.pose_refine`) on the session's tiny synthetic scene: a known injected
+COLMAP-like error is removed, exact poses stay exact, the same inputs give the same bytes; the
+pieces (rigid fit, pose graph from poses) against closed-form answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mapping.avd import load_scene
+from mapping.build_config import RefineConfig
+from mapping.errors import ConfigError
+from mapping.pose_refine import graph_with_poses, refine_poses, rigid_fit, scene_with_poses
+from mapping.synthetic.pose_noise import perturb_poses
+from mapping.synthetic.sensors import PoseNoiseModel
+
+#: Per-position errors only (the part refinement corrects), larger than the kinect model's.
+POSITION_NOISE = PoseNoiseModel(
+    image_rotation_std_rad=0.0, image_translation_std_m=0.0, position_translation_std_m=0.03,
+    position_height_std_m=0.005, position_yaw_std_rad=math.radians(1.0), scale_error_std=0.01,
+)
+
+
+@pytest.fixture(scope="module")
+def exact(tiny_scene):
+    scene = load_scene(tiny_scene)
+    return scene, np.stack([im.T_world_cam for im in scene.images])
+
+
+@pytest.fixture(scope="module")
+def noisy(exact):
+    scene, T = exact
+    P = perturb_poses(T, scene.pose_graph().position_id, np.random.default_rng(1), POSITION_NOISE).poses
+    return scene_with_poses(scene, P), P
+
+
+@pytest.fixture(scope="module")
+def refined(noisy):
+    scene, _ = noisy
+    return refine_poses(scene, scene.pose_graph(), RefineConfig())
+
+
+def _yaw_error_deg(T: np.ndarray, T_true: np.ndarray) -> np.ndarray:
+    a, b = np.arctan2(T[:, 1, 2], T[:, 0, 2]), np.arctan2(T_true[:, 1, 2], T_true[:, 0, 2])
+    return np.degrees(np.abs(np.angle(np.exp(1j * (a - b)))))
+
+
+def test_refinement_removes_an_injected_position_error(exact, noisy, refined) -> None:
+    _, T = exact
+    _, P = noisy
+    before = np.linalg.norm(P[:, :3, 3] - T[:, :3, 3], axis=1)
+    after = np.linalg.norm(refined.T_world_cam[:, :3, 3] - T[:, :3, 3], axis=1)
+    assert refined.applied and refined.info["positions_refined"] == refined.info["fragments"] > 10
+    assert np.median(before) > 0.02
+    # The gauge is the noisy centres' best rigid fit, so what is left is the registration's error
+    # plus the mean of the injected offsets: millimetres, not centimetres.
+    assert np.median(after) < 0.25 * np.median(before) and np.median(after) < 0.008
+    assert after.max() < 0.5 * before.max()
+    assert np.median(_yaw_error_deg(refined.T_world_cam, T)) < 0.5 * np.median(_yaw_error_deg(P, T))
+    assert refined.info["correction_median_m"] == pytest.approx(float(np.median(np.linalg.norm(refined.T_world_cam[:, :3, 3] - P[:, :3, 3], axis=1))), abs=1e-5)
+
+
+def test_views_of_a_position_share_one_rigid_correction(noisy, refined) -> None:
+    scene, P = noisy
+    pid = scene.pose_graph().position_id
+    for p in np.unique(pid)[:4]:
+        C = refined.correction[p]
+        assert np.allclose(C[:3, :3] @ C[:3, :3].T, np.eye(3), atol=1e-9)
+        for i in np.flatnonzero(pid == p):
+            assert np.allclose(refined.T_world_cam[i], C @ P[i], atol=1e-9)
+
+
+def test_same_inputs_same_bytes(noisy, refined) -> None:
+    scene, _ = noisy
+    again = refine_poses(scene, scene.pose_graph(), RefineConfig())
+    assert again.T_world_cam.tobytes() == refined.T_world_cam.tobytes()
+    assert again.info == refined.info
+
+
+def test_exact_poses_are_kept(exact) -> None:
+    scene, T = exact
+    r = refine_poses(scene, scene.pose_graph(), RefineConfig())
+    assert not r.applied and r.info["correction_median_m"] < RefineConfig().min_median_correction_m
+    assert np.array_equal(r.T_world_cam, T) and np.array_equal(r.correction, np.repeat(np.eye(4)[None], len(r.correction), axis=0))
+
+
+def test_rigid_fit_recovers_a_known_transform() -> None:
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-3, 3, (50, 3))
+    R = Rotation.from_euler("zyx", [0.3, -0.05, 0.02]).as_matrix()
+    b = a @ R.T + [0.4, -1.0, 0.02]
+    T = rigid_fit(a, b)
+    assert np.allclose(T[:3, :3], R, atol=1e-12) and np.allclose(T[:3, 3], [0.4, -1.0, 0.02], atol=1e-12)
+
+
+def test_graph_with_poses_derives_what_the_reader_derives(exact, noisy) -> None:
+    scene, _ = exact
+    noisy_scene, P = noisy
+    g = graph_with_poses(scene.pose_graph(), P)
+    h = noisy_scene.pose_graph()
+    assert np.array_equal(g.position_xy_m, h.position_xy_m) and np.array_equal(g.camera_z_m, h.camera_z_m)
+    assert np.allclose(g.heading_rad, h.heading_rad, atol=1e-12) and np.array_equal(g.next_pose, h.next_pose)
+    with pytest.raises(ValueError, match="must be"):
+        graph_with_poses(scene.pose_graph(), P[:-1])
+
+
+@pytest.mark.parametrize("override", ["voxel_size_m=0", "max_correspondence_m=[0.1]", "depth_min_m=5.0", "min_fitness=2"])
+def test_bad_refine_settings_are_one_line_errors(override: str) -> None:
+    from mapping.build_config import load_build_config
+
+    with pytest.raises(ConfigError, match=r"refine\.") as exc:
+        load_build_config(overrides=[f"refine.{override}"])
+    assert "\n" not in str(exc.value)
