@@ -10,7 +10,11 @@ Layout (file names are `FILES`' values)::
       posegraph.npz       `PoseGraph` (mapping.posegraph)
       cameras.npz         ``T_world_cam`` float64 (N, 4, 4) camera→world per pose (pose order),
                           ``intrinsics`` float64 (6,) = width, height, fx, fy, cx, cy (pixels),
-                          ``image_names`` (N,) str (must equal the pose graph's)
+                          ``image_names`` (N,) str (must equal the pose graph's); for source
+                          ``rgbd`` the refined poses (`mapping.pose_refine`) when they were applied
+      refined_poses.npz   source ``rgbd`` only: the refine stage's ``T_world_cam`` (N, 4, 4) (the
+                          scene's poses when not applied), ``correction`` (P, 4, 4) per position,
+                          ``applied`` bool, ``image_names`` (N,) str; the ingest stage reads it
       reconstruction.ply  TSDF mesh, world frame, metres (source ``rgbd`` only)
       grid.npz            `LabelledGrid`: ``labels`` uint8 (rows, cols), ``origin_xy_m``, ``cell_size_m``
       visibility.npz      `VisibilityCache` (CSR rows = poses, columns = candidate cells)
@@ -58,6 +62,7 @@ FILES = {
     "config": "config.json",
     "posegraph": "posegraph.npz",
     "cameras": "cameras.npz",
+    "refined_poses": "refined_poses.npz",
     "reconstruction": "reconstruction.ply",
     "grid": "grid.npz",
     "visibility": "visibility.npz",
@@ -224,6 +229,8 @@ def check_scene_files(manifest: dict[str, Any], where: Path) -> str | None:
             "rebuild with pomp-build-map, or load it without the scene check"
         )
     hashes = ((manifest.get("stages") or {}).get("ingest") or {}).get("inputs") or {}
+    # The ingest stage also keys on a bundle file (the refine stage's poses): not a scene file.
+    hashes = {k: v for k, v in hashes.items() if k not in FILES.values()}
     stats = scene.get("files") or {}
     current = _current_metadata_files(scene_dir)
     for name in sorted(set(hashes) | set(current)):

@@ -1,8 +1,9 @@
 """Stage ``ingest``: the AVD scene as read by `mapping.avd.load_scene` → ``posegraph.npz`` (the
 pose graph G) and ``cameras.npz`` (every image's ``T_world_cam``, the intrinsics, the image names).
 
-Keyed by the sha256 of the scene's metadata files; the frames themselves are the reconstruct
-stage's inputs.
+Keyed by the sha256 of the scene's metadata files and, when the refine stage ran (source
+``rgbd``), of its ``refined_poses.npz``, whose poses then replace the scene's in both files; the
+frames themselves are the later stages' inputs.
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ from mapping.avd import AvdScene
 from mapping.avd_files import metadata_files
 from mapping.bundle import FILES, save_cameras_npz, sha256_file
 from mapping.config import to_dict
+from mapping.pose_refine import graph_with_poses
 from mapping.posegraph import PoseGraph
 from pipelines.mapbuild.cache import StageKey
+from pipelines.mapbuild.refine import load_refined_poses
 
 NAME = "ingest"
 OUTPUTS: tuple[str, ...] = (FILES["posegraph"], FILES["cameras"])
@@ -41,6 +44,9 @@ class IngestInputs:
     """``scene.pose_graph()``."""
     read_seconds: float
     """Wall time of reading the scene, seconds (reported in the stage's info)."""
+    refined_sha: str | None = None
+    """sha256 of the bundle's ``refined_poses.npz`` when the refine stage ran (its poses are
+    written instead of the scene's); None keeps the scene's poses."""
 
 
 def images_without_colmap_pose(scene: AvdScene) -> int:
@@ -50,6 +56,8 @@ def images_without_colmap_pose(scene: AvdScene) -> int:
 
 def cache_key(config: IngestConfig, inputs: IngestInputs) -> StageKey:
     hashes = {name: sha256_file(path) for name, path in metadata_files(inputs.scene.root).items()}
+    if inputs.refined_sha is not None:
+        hashes[FILES["refined_poses"]] = inputs.refined_sha
     return StageKey(to_dict(config), hashes)
 
 
@@ -57,6 +65,9 @@ def run(config: IngestConfig, inputs: IngestInputs, out_dir: Path) -> dict[str, 
     """Write ``posegraph.npz`` and ``cameras.npz`` (atomically); the stage's info."""
     scene, graph = inputs.scene, inputs.graph
     T_world_cam = np.stack([im.T_world_cam for im in scene.images])  # (N, 4, 4), scene image order
+    if inputs.refined_sha is not None:
+        T_world_cam = load_refined_poses(out_dir / FILES["refined_poses"], graph.image_names)
+        graph = graph_with_poses(graph, T_world_cam)
     with atomic_path(out_dir / FILES["posegraph"]) as tmp:
         graph.save_npz(str(tmp))
     with atomic_path(out_dir / FILES["cameras"]) as tmp:
@@ -67,4 +78,5 @@ def run(config: IngestConfig, inputs: IngestInputs, out_dir: Path) -> dict[str, 
         "images_without_colmap_pose": images_without_colmap_pose(scene),
         "has_depth": scene.has_depth,
         "read_seconds": round(inputs.read_seconds, 4),
+        "poses": "refined" if inputs.refined_sha is not None else "scene",
     }

@@ -3,7 +3,8 @@
 Stages, in order (one module each in `pipelines.mapbuild`; each records its resolved config and
 hash, input hashes, outputs, seconds and info in the manifest):
 
-1. ``ingest``      scene files → posegraph.npz, cameras.npz
+0. ``refine``      source ``rgbd`` (``refine.enabled``): RGB-D frames + scene poses → refined_poses.npz
+1. ``ingest``      scene files (+ refined_poses.npz) → posegraph.npz, cameras.npz
 2. ``reconstruct`` RGB-D frames → reconstruction.ply + floor (source ``rgbd`` only)
 3. ``slice``       reconstruction (or pose graph) → grid.npz
 4. ``visibility``  grid + poses → visibility.npz
@@ -34,7 +35,7 @@ from mapping.errors import DataError
 from mapping.grid import LABEL_MEANINGS
 from mapping.memory import memory_budget_bytes
 from mapping.posegraph import PoseGraph
-from pipelines.mapbuild import ingest, quality, reconstruct, visibility
+from pipelines.mapbuild import ingest, quality, reconstruct, refine, visibility
 from pipelines.mapbuild import rrd as rrd_stage  # `rrd` is build_map's flag
 from pipelines.mapbuild import slice as slice_stage  # not the builtin
 from pipelines.mapbuild.budget import check_build_memory
@@ -156,8 +157,20 @@ def _run_stages(
 ) -> None:
     """Every stage of the build in order, through the cache; appends the stages' warnings."""
     sha = cache.output_sha
-    cache.run(ingest, ingest.IngestConfig(), ingest.IngestInputs(scene, graph, read_seconds))
+    refined_sha = None
+    if src == "rgbd" and config.refine.enabled:
+        cache.run(refine, config.refine, refine.RefineInputs(scene, graph))
+        refined_sha = sha(FILES["refined_poses"])
+    else:
+        cache.drop(refine)
+    cache.run(ingest, ingest.IngestConfig(), ingest.IngestInputs(scene, graph, read_seconds, refined_sha))
     cache.results[-1].seconds += read_seconds  # the scene was read before the cache could skip ingest
+    if refined_sha is not None:
+        # Every later stage sees the poses ingest wrote (the scene's when refinement was not applied).
+        from mapping.pose_refine import graph_with_poses, scene_with_poses
+
+        T = refine.load_refined_poses(cache.dir / FILES["refined_poses"], graph.image_names)
+        scene, graph = scene_with_poses(scene, T), graph_with_poses(graph, T)
 
     floor_z = scene.floor_z_m
     recon: slice_stage.ReconstructionRef | None = None
