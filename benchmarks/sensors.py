@@ -98,10 +98,12 @@ def localisation_errors(scene_dir: Path, bundle_dir: Path) -> dict:
 
     errors, used = [], Counter()
     for im in scene.images:
+        # The pose docking uses: the bundle's (refined when the build refined the poses).
+        T_world_cam = bundle.camera_poses[bundle.pose_graph.index_of(im.name)]
         for box in im.boxes:
             if box.instance_id not in centres:
                 continue
-            found = TargetLocaliser(scene.intrinsics, bundle.grid, bundle.visibility_range_m[1], depth_of).localise(im.name, im.T_world_cam, box)
+            found = TargetLocaliser(scene.intrinsics, bundle.grid, bundle.visibility_range_m[1], depth_of).localise(im.name, T_world_cam, box)
             used[found.estimate if found is not None else "none"] += 1
             if found is not None:
                 errors.append(float(np.linalg.norm(found.xyz_m - centres[box.instance_id])))

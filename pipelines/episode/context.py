@@ -131,6 +131,11 @@ class EpisodeContext:
     def image_of(self, pose: int) -> str:
         return self.bundle.pose_graph.image_names[pose]
 
+    def camera_pose(self, image: str) -> np.ndarray:
+        """float64 (4, 4) ``T_world_cam`` of an image as the bundle has it (world frame, metres):
+        the scene's pose, or the refined one (`mapping.pose_refine`), the pose the map and docking use."""
+        return self.bundle.camera_poses[self.bundle.pose_graph.index_of(image)]
+
     def depth_loader(self):
         """image name → depth in metres or None (cached), or None for a scene without depth frames."""
         if not self.scene.has_depth:

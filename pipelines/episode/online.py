@@ -241,7 +241,7 @@ class OnlineSearchThenDock:
         if not detections:
             return None
         best = max(detections, key=lambda d: d.score)
-        found = self.localiser.localise(image, self.ctx.scene.image(image).T_world_cam, best.box)
+        found = self.localiser.localise(image, self.ctx.camera_pose(image), best.box)
         if found is None:
             return None
         self._estimate = found.xyz_m

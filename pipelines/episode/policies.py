@@ -182,7 +182,7 @@ class SearchThenDock:
         if not detections or not self._docker.accepts_detections:
             return None
         best = max(detections, key=lambda d: d.score)
-        found = self.localiser.localise(image, self.ctx.scene.image(image).T_world_cam, best.box)
+        found = self.localiser.localise(image, self.ctx.camera_pose(image), best.box)
         if found is None:
             return None
         self._docker.on_detection(found.xyz_m, pose)

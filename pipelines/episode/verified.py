@@ -56,7 +56,7 @@ class VerifiedSearchThenDock(SearchThenDock):
         self._event, self._step = None, step
         if step == 0:
             self.planner.observe(int(bool(detections)))
-        T = self.ctx.scene.image(image).T_world_cam
+        T = self.ctx.camera_pose(image)
         self._seen[self.ctx.bundle.visibility.seen_from(pose)] = True
         hyps = self.hypotheses
         was_live = {h.id for h in hyps.items if hyps.live(h)}
