@@ -260,6 +260,12 @@ class RefineConfig(_Checked):
     min_fitness: float = 0.3
     """A pair whose fine ICP matches fewer of the source fragment's points than this fraction
     gives no edge; 0-1."""
+    planar: bool = True
+    """Keep only the yaw and the x-y translation of each position's correction (and of the gauge):
+    AVD's camera is level, at one height, on a robot driving on a flat floor (the reader's z-up is
+    the camera plane's normal), so position drift is planar; a full 6-DoF correction added 0.28
+    degrees of spurious tilt per position (median), made the heights worse (median error 4.5 ->
+    7.3 mm) and the synthetic medium kinect map's occlusion IoU drop from 0.87 to 0.78."""
     min_median_correction_m: float = 0.01
     """The refined poses replace the scene's only when the median correction of the camera centres
     reaches this, metres: below it the scene's poses are already as consistent as the

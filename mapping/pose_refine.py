@@ -13,9 +13,12 @@ are metric and overlap heavily, so they can be fixed. As in Open3D's reconstruct
 2. point-to-plane ICP between the fragments of neighbouring positions (coarse, then fine
    correspondence distance), each pair with enough overlap an edge of a pose graph whose nodes are
    the positions' corrections (identity to start: the input poses are close);
-3. Open3D's global optimisation (Levenberg-Marquardt with line processes that prune bad edges),
-   then the gauge: the rigid transform that best maps the refined camera centres onto the input
-   ones (no scale: depth is metric), so the map stays in the scene's frame.
+3. Open3D's global optimisation (Levenberg-Marquardt with line processes that prune bad edges);
+   with `RefineConfig.planar` each correction keeps only its yaw and x-y translation (AVD's camera
+   is level, at one height, on a robot driving on a flat floor: drift is planar, and the tilt and
+   height ICP finds are noise, weakly held where the floor reads badly). Then the gauge: the rigid
+   (planar) transform that best maps the refined camera centres onto the input ones (no scale:
+   depth is metric), so the map stays in the scene's frame.
 
 Each view's refined pose is ``correction[position] @ T_world_cam``. Positions outside the graph's
 largest connected component (no fragment, no overlapping neighbour) keep their input poses. When
@@ -144,6 +147,34 @@ def rigid_fit(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return T
 
 
+def yaw_of(R: np.ndarray) -> float:
+    """The rotation about world z nearest to the rotation matrix `R` (3, 3), radians."""
+    return float(np.arctan2(R[1, 0] - R[0, 1], R[0, 0] + R[1, 1]))
+
+
+def planar_part(T: np.ndarray, about_m: np.ndarray) -> np.ndarray:
+    """float64 (4, 4): the planar part of the world-to-world rigid transform `T`: its yaw
+    (`yaw_of`) and where it moves the point `about_m` (3,) (a position's camera centre) in x-y;
+    no tilt, no change of height."""
+    c, s = np.cos(yaw_of(T[:3, :3])), np.sin(yaw_of(T[:3, :3]))
+    out = np.eye(4)
+    out[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    out[:2, 3] = (T[:3, :3] @ about_m + T[:3, 3] - out[:3, :3] @ about_m)[:2]
+    return out
+
+
+def planar_fit(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """float64 (4, 4) rotation about z plus x-y translation minimising ``sum |T a_i - b_i|^2`` in
+    x-y; `a`, `b`: (M, 3) corresponding points."""
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    da, db = a[:, :2] - ca[:2], b[:, :2] - cb[:2]
+    yaw = np.arctan2(np.sum(da[:, 0] * db[:, 1] - da[:, 1] * db[:, 0]), np.sum(da[:, 0] * db[:, 0] + da[:, 1] * db[:, 1]))
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    T[:2, 3] = (cb - T[:3, :3] @ ca)[:2]
+    return T
+
+
 def _largest_component(nodes: list[int], edges: list[tuple[int, int]]) -> set[int]:
     parent = {n: n for n in nodes}
 
@@ -209,9 +240,11 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
             reg.global_optimization(G, reg.GlobalOptimizationLevenbergMarquardt(), reg.GlobalOptimizationConvergenceCriteria(), option)
         P = {p: np.asarray(G.nodes[node[p]].pose) for p in nodes}
+        if cfg.planar:
+            P = {p: planar_part(P[p], centre[p]) for p in nodes}
         views = np.flatnonzero(np.isin(pid, nodes))
         moved = np.einsum("nij,nj->ni", np.stack([P[int(pid[i])] for i in views]), np.c_[T_in[views, :3, 3], np.ones(len(views))])[:, :3]
-        gauge = rigid_fit(moved, T_in[views, :3, 3])
+        gauge = (planar_fit if cfg.planar else rigid_fit)(moved, T_in[views, :3, 3])
         for p in nodes:
             correction[p] = gauge @ P[p]
         info_out.update(edges=len(G.edges), positions_refined=len(nodes))

@@ -114,3 +114,27 @@ def test_bad_refine_settings_are_one_line_errors(override: str) -> None:
     with pytest.raises(ConfigError, match=r"refine\.") as exc:
         load_build_config(overrides=[f"refine.{override}"])
     assert "\n" not in str(exc.value)
+
+
+def test_planar_part_keeps_yaw_and_the_centres_motion() -> None:
+    from mapping.pose_refine import planar_fit, planar_part, yaw_of
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("zyx", [0.2, 0.01, -0.02]).as_matrix()
+    T[:3, 3] = [0.03, -0.02, 0.004]
+    c = np.array([2.0, 1.0, 1.0])
+    P = planar_part(T, c)
+    assert yaw_of(P[:3, :3]) == pytest.approx(yaw_of(T[:3, :3])) and np.allclose(P[2], [0, 0, 1, 0])
+    assert np.allclose((P[:3, :3] @ c + P[:3, 3])[:2], (T[:3, :3] @ c + T[:3, 3])[:2])
+    a = np.random.default_rng(0).uniform(-3, 3, (30, 3))
+    Q = planar_part(T, np.zeros(3))
+    F = planar_fit(a, a @ Q[:3, :3].T + Q[:3, 3] + [0, 0, 0.3])  # a height offset is not fitted
+    assert np.allclose(F, Q, atol=1e-12)
+
+
+def test_planar_refinement_adds_no_tilt(exact, noisy, refined) -> None:
+    _, T = exact
+    _, P = noisy
+    down = np.degrees(np.arccos(np.clip(np.einsum("ni,ni->n", refined.T_world_cam[:, :3, 1], T[:, :3, 1]), -1, 1)))
+    assert np.all(np.abs(refined.correction[:, 2] - [0, 0, 1, 0]) < 1e-12)  # no tilt, no height change
+    assert np.median(down) < 0.1 and np.allclose(refined.T_world_cam[:, 2, 3], P[:, 2, 3], atol=1e-11)
