@@ -9,7 +9,8 @@ Rule (the paper's "closest admissible pose that sees the target position, facing
    bearing from the camera to the target differs from the heading by at most
    `max_heading_error_rad`; and, when the target point has a height (a 3-D point), whose camera
    has it inside the vertical field of view: ``|atan2(z_target - z_camera, distance)| <=
-   vertical_fov_rad / 2 - vertical_margin_rad`` (cameras are level, as on AVD's robot). The
+   vertical_fov_rad / 2 - vertical_margin_rad`` (cameras are level and at the camera plane's
+   height, as on AVD's robot: `DestinationConfig.camera_plane_height`). The
    visibility cache is 2-D, so without this test the closest pose is often so near that an object
    on the floor or a low shelf lies below the image. The closest of those (ties: smaller heading
    error, then lower index) is the destination.
@@ -55,6 +56,14 @@ class DestinationConfig:
     vertical_fov_rad: float = AVD_KINECT_1080P.vertical_fov_rad
     """Full vertical field of view of the camera, radians (default: AVD's Kinect-1, 53.6 degrees;
     pass ``CameraIntrinsics`` 's value for other cameras); 0 disables the vertical test."""
+    camera_plane_height: bool = True
+    """The vertical test puts every camera at the median camera height (the camera plane) instead
+    of its own pose's z: AVD's robot carries its camera at one height over a flat floor, so the
+    poses' z differences are pose error (COLMAP-like, `mapping.synthetic.pose_noise`: 5 mm per
+    position and per image, ~1 cm after refinement), and a floor object's success-set views lie in
+    a ring a few centimetres wide, where a camera 13 mm low passed the test one lattice
+    step too far (easy synthetic kinect scene: POMP SR 0.93 by the poses' z, 0.97 by the plane;
+    scenes with exact poses are unchanged). False uses each pose's own z."""
     vertical_margin_rad: float = 0.0
     """The target point must lie this far inside the vertical field of view, radians. With 0, the
     localised point (the object's nearest surface point) just in view: the closest such pose
@@ -140,6 +149,14 @@ def _position_distance(xy: np.ndarray, pose_graph: PoseGraph, same_spot_m: float
     return np.hypot(*(where - xy[None, :]).T)
 
 
+def camera_heights_m(pose_graph: PoseGraph, config: DestinationConfig) -> np.ndarray:
+    """float64 (N,) world z of each camera for the vertical field-of-view test, metres: the median
+    camera z (the camera plane) for every pose with `DestinationConfig.camera_plane_height`, else
+    each pose's own."""
+    z = np.asarray(pose_graph.camera_z_m, dtype=np.float64)
+    return np.full(len(z), float(np.median(z))) if config.camera_plane_height and len(z) else z
+
+
 def choose_destination_detailed(
     target_xy: np.ndarray,
     pose_graph: PoseGraph,
@@ -181,7 +198,7 @@ def choose_destination_detailed(
         raise ValueError("no admissible pose for the docking destination")
     facing = err <= config.max_heading_error_rad
     if point.shape[0] >= 3 and config.vertical_fov_rad > 0:
-        elevation = np.arctan2(point[2] - pose_graph.camera_z_m, dist)
+        elevation = np.arctan2(point[2] - camera_heights_m(pose_graph, config), dist)
         in_view_v = np.abs(elevation) <= config.vertical_fov_rad / 2.0 - config.vertical_margin_rad
     else:
         in_view_v = np.ones(n, dtype=bool)

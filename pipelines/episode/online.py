@@ -24,6 +24,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from docking.destination import camera_heights_m
 from docking.docker import Docker
 from docking.frontier import blocked_move_cells, frontier_cost, geodesic_from_target
 from docking.localiser import TargetLocaliser
@@ -157,7 +158,7 @@ class OnlineSearchThenDock:
         dist = np.hypot(*(g.position_xy_m - plan.target_xyz[None, :2]).T)
         half = 0.5 * self.ctx.docking.vertical_fov_rad
         # nearer than this the target leaves the vertical field of view: no use approaching closer
-        in_view = np.abs(g.camera_z_m - plan.target_xyz[2]) / np.tan(half) if half > 0 else np.zeros_like(dist)
+        in_view = np.abs(camera_heights_m(g, self.ctx.docking) - plan.target_xyz[2]) / np.tan(half) if half > 0 else np.zeros_like(dist)
         floor = np.maximum(np.maximum(in_view, self.ctx.docking.min_distance_m), NEAREST_VIEW_M)
         dest = plan.destination
         hops = self._docker.moves.distances_from(pose)

@@ -82,6 +82,21 @@ def test_low_target_needs_a_pose_that_has_it_in_the_vertical_view():
     assert choose_destination_detailed(floor, G, vis, SPEC, blind).rule == "sees-and-faces"
 
 
+def test_vertical_test_puts_cameras_at_the_camera_plane():
+    # A 54-degree vertical view (27 down): pose 8, 2 m from a floor target, has it in view at the
+    # camera plane's 1 m (26.6 deg), not at its own pose's 1.03 m (27.3 deg, a pose error).
+    vis = _visibility({TARGET_CELL: [0, 4, 8], OTHER_CELL: [1]})
+    z = np.ones(G.n_poses)
+    z[8:12] = 1.03
+    noisy = type(G)(G.image_names, G.position_xy_m, z, G.heading_rad, G.next_pose, G.position_id)
+    floor = np.array([3.25, 0.25, 0.0])
+    cfg = DestinationConfig(vertical_fov_rad=math.radians(54))
+    choice = choose_destination_detailed(floor, noisy, vis, SPEC, cfg)
+    assert (choice.pose, choice.rule) == (8, "in-view")
+    own = DestinationConfig(vertical_fov_rad=math.radians(54), camera_plane_height=False)
+    assert choose_destination(floor, noisy, vis, SPEC, own) == 4 and choose_destination(floor, G, vis, SPEC, own) == 8
+
+
 def test_unknown_depth_counts_as_confirmed_where_the_cache_sees():
     """A pose whose depth frame has a hole at the point is confirmed by the 2-D cache; a pose the
     cache does not see is not, and a hidden pose (neither mask) is not."""
