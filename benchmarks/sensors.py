@@ -12,10 +12,11 @@ docking there still localises from the scene's depth frames, so that row shows w
 reconstructed grid buys). Per bundle:
 
 - map quality against the scene's ground truth (the manifest's ``quality``: occlusion IoU,
-  candidate precision / recall, visibility F1; `mapping.quality`);
+  candidate precision / recall, visibility F1; `mapping.quality`), and the error of the bundle's
+  camera poses (refined by the build's ``refine`` stage where it applied) against the exact ones;
 - docking localisation error: every ground-truth box of a target in every frame, localised on its
   own by `docking.localiser.TargetLocaliser` (a fresh one per box: the first detection of an
-  episode), distance from the estimate to the object's true centre (ground_truth/objects.json),
+  episode) with the bundle's camera pose of the frame (what docking uses), distance from the estimate to the object's true centre (ground_truth/objects.json),
   median and 90th percentile in metres, and how many boxes each estimate of the chain took;
 - POMP under the ``avdb`` protocol with the gt detector: ``pomp-eval BUNDLE --protocol avdb
   --methods pomp [--episodes N]`` (default: every AVDB start, 10 per target), SR / APL / ASPPL
@@ -77,7 +78,25 @@ def build(scene: Path, bundle: Path, source: str) -> dict:
     out = {k: manifest["quality"][k] for k in QUALITY_KEYS}
     rec = manifest["stages"].get("reconstruct", {}).get("info", {})
     out.update(floor_z_m=rec.get("floor_z_m"), floor_source=rec.get("floor_source"), build_s=round(time.perf_counter() - t0, 1))
+    out.update(pose_errors(scene, bundle), pose_refined=manifest["stages"].get("refine", {}).get("info", {}).get("applied", False))
     return out
+
+
+def pose_errors(scene: Path, bundle: Path) -> dict:
+    """Median and 90th-percentile error of the bundle's camera centres against the exact poses
+    (ground_truth/poses.json), metres, and median yaw error, degrees."""
+    from mapping.bundle import load_bundle
+
+    b = load_bundle(bundle)
+    exact = json.loads((scene / "ground_truth" / "poses.json").read_text())
+    T_true = np.stack([np.asarray(exact[n]["T_world_cam"], dtype=np.float64) for n in b.pose_graph.image_names])
+    T = b.camera_poses
+    err = np.linalg.norm(T[:, :3, 3] - T_true[:, :3, 3], axis=1)
+    yaw = np.arctan2(T[:, 1, 2], T[:, 0, 2]) - np.arctan2(T_true[:, 1, 2], T_true[:, 0, 2])
+    return {
+        "pose_median_m": round(float(np.median(err)), 4), "pose_p90_m": round(float(np.percentile(err, 90)), 4),
+        "yaw_median_deg": round(float(np.degrees(np.median(np.abs(np.angle(np.exp(1j * yaw)))))), 3),
+    }
 
 
 def localisation_errors(scene_dir: Path, bundle_dir: Path) -> dict:
