@@ -60,10 +60,11 @@ class DestinationConfig:
     """The vertical test puts every camera at the median camera height (the camera plane) instead
     of its own pose's z: AVD's robot carries its camera at one height over a flat floor, so the
     poses' z differences are pose error (COLMAP-like, `mapping.synthetic.pose_noise`: 5 mm per
-    position and per image, ~1 cm after refinement), and a floor object's success-set views lie in
-    a ring a few centimetres wide, where a camera 13 mm low passed the test one lattice
-    step too far (easy synthetic kinect scene: POMP SR 0.93 by the poses' z, 0.97 by the plane;
-    scenes with exact poses are unchanged). False uses each pose's own z."""
+    position and per image), and a floor object's success-set views lie in a ring a few
+    centimetres wide, where a camera 13 mm low passed the test one lattice step too far
+    (synthetic kinect scenes, refined poses, POMP SR by the poses' z / by the plane: easy 0.93 /
+    0.93, medium 0.95 / 0.95 (APL 24.9 / 23.9), hard 0.94 / 0.97; scenes with exact poses are
+    unchanged, and so are the 1500 EAT episodes on the real metadata). False uses each pose's own z."""
     vertical_margin_rad: float = 0.0
     """The target point must lie this far inside the vertical field of view, radians. With 0, the
     localised point (the object's nearest surface point) just in view: the closest such pose
