@@ -31,8 +31,10 @@ def built(kinect_scene, tmp_path_factory):
 
 
 def _centre_error_m(scene_dir: Path, names: tuple[str, ...], T: np.ndarray) -> np.ndarray:
+    """x-y distance of each camera centre from the exact one, metres (the planar refinement leaves
+    heights as they are)."""
     exact = json.loads((scene_dir / "ground_truth" / "poses.json").read_text())
-    return np.array([np.linalg.norm(T[i, :3, 3] - np.asarray(exact[n]["T_world_cam"])[:3, 3]) for i, n in enumerate(names)])
+    return np.array([np.linalg.norm(T[i, :2, 3] - np.asarray(exact[n]["T_world_cam"])[:2, 3]) for i, n in enumerate(names)])
 
 
 def test_refined_poses_are_the_bundles_poses(kinect_scene, built) -> None:
@@ -46,7 +48,8 @@ def test_refined_poses_are_the_bundles_poses(kinect_scene, built) -> None:
     scene = load_scene(kinect_scene)
     read = np.stack([im.T_world_cam for im in scene.images])
     before, after = _centre_error_m(kinect_scene, g.image_names, read), _centre_error_m(kinect_scene, g.image_names, bundle.camera_poses)
-    assert np.median(after) < 0.5 * np.median(before)
+    # Per position 2 cm drift, 0.5 degree yaw and a 1 % scale are removed; the per-image 5 mm stays.
+    assert np.median(after) < 0.5 * np.median(before) and np.percentile(after, 90) < 0.5 * np.percentile(before, 90)
 
 
 def test_rerun_skips_refine_and_disabling_it_keeps_the_scene_poses(kinect_scene, built, tmp_path) -> None:
