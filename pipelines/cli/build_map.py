@@ -10,7 +10,8 @@ from pipelines.cli.errors import one_line_errors
 
 
 @click.command(
-    help="Turn the AVD scene SCENE_DIR into a map bundle: ingest, reconstruct (TSDF), slice, visibility, "
+    help="Turn the AVD scene SCENE_DIR into a map bundle: refine (the camera poses, against the depth frames), "
+    "ingest, reconstruct (TSDF), slice, visibility, "
     "quality (synthetic scenes) and build.rrd. Unchanged stages are skipped on a rerun; an up-to-date bundle is "
     "not written to (a read-only one works). A folder holding another scene's bundle is refused without --force."
 )
