@@ -184,6 +184,18 @@ class VerificationConfig:
     cells near the best-supported hypothesis not counted; `mapping.visibility`'s "seen"). A target
     seen rarely (many missed detections) is then the best remaining explanation, and searching on
     only lengthens the path; fraction of the candidate cells in [0, 1); None: only near the end."""
+    other_objects_contradict: bool = True
+    """A frame that should show a hypothesis and instead shows another object there (a box of
+    another instance that covers the hypothesis' projection and localises within the agree radius;
+    the detector's `detect_others`) *contradicts* it: a false positive is another object taken for
+    the target, and other views of that object name it. A contradicted hypothesis is live only
+    while its support exceeds its contradicting views; and at its destination, a hypothesis never
+    contradicted whose frame is silent there (no box of the target, none of another object) stops
+    the agent as the paper's rule does: with nothing else at that place, a missed detection is
+    the likelier explanation. Only where both are localised from depth (a bearing-only point is a
+    guess: on Home_001_2's metadata, neighbours on a shelf contradicted true hypotheses and SR at
+    40 % false positives fell from 0.45 to 0.41); elsewhere the `unseen_per_view` rule. False:
+    contradictions are not looked for (detectors without `detect_others` give none either)."""
 
     def __post_init__(self) -> None:
         for name in ("agree_radius_m", "bearing_agree_radius_m", "unseen_per_view", "lone_unseen_per_view"):

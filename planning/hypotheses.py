@@ -10,9 +10,14 @@ frames are fixed, so seeing one again adds nothing. With ``k = unseen_per_view``
 pursue, and the detector has shown no false positive yet):
 
     live       ⇔  |unseen| < k · |support|
+                  (|contradicted| < |support| instead, for a *checkable* hypothesis)
     eligible   ⇔  live and |support| > hold          (docking may head for it)
     confirmed  ⇔  eligible and |support| >= confirm_views
 
+The *contradicted* set holds the unseen poses whose frames showed another object where the
+hypothesis lies (`VerificationConfig.other_objects_contradict`); a hypothesis is *checkable* once it
+was localised from depth and the detector reports other objects (only then can a frame tell "another
+object stands there" from "nothing was detected there").
 `hold` is raised to the current support when the docking destination of the hypothesis did not
 confirm it (`Hypotheses.hold`): it is eligible again only once one more view agrees.
 
@@ -41,6 +46,8 @@ class Hypothesis:
         last_step: the episode step of its latest agreeing detection.
         hold: docking waits until the support exceeds this (`Hypotheses.hold`).
         tried: docking destinations already reached for it that did not verify it (poses).
+        contradicted: poses of `unseen` whose frames showed another object where it lies.
+        checkable: its frames can contradict it (localised from depth, the detector reports other objects).
     """
 
     id: int
@@ -50,6 +57,8 @@ class Hypothesis:
     last_step: int = 0
     hold: int = 0
     tried: set[int] = field(default_factory=set)
+    contradicted: set[int] = field(default_factory=set)
+    checkable: bool = False
 
 
 @dataclass(frozen=True)
@@ -95,6 +104,8 @@ class Hypotheses:
     def live(self, h: Hypothesis) -> bool:
         c = self.config
         k = c.lone_unseen_per_view if len(self.items) == 1 else c.unseen_per_view
+        if c.other_objects_contradict and h.checkable:
+            return len(h.contradicted) < len(h.support)
         return len(h.unseen) < k * len(h.support)
 
     def eligible(self, h: Hypothesis) -> bool:
@@ -124,7 +135,8 @@ class Hypotheses:
 
     def summary(self, h: Hypothesis) -> dict:
         """As episode.json's steps record it."""
-        return {"id": h.id, "support": len(h.support), "unseen": len(h.unseen), "live": self.live(h), "confirmed": self.confirmed(h)}
+        return {"id": h.id, "support": len(h.support), "unseen": len(h.unseen), "contradicted": len(h.contradicted),
+                "live": self.live(h), "confirmed": self.confirmed(h)}  # fmt: skip
 
     # -- association ------------------------------------------------------------------------------
     def distance_m(self, h: Hypothesis, probe: Probe, max_range_m: float) -> float:

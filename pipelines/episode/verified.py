@@ -11,7 +11,7 @@ from collections.abc import Callable
 import numpy as np
 
 from docking.destination import target_column
-from docking.localise import bearing_ray_world
+from docking.localise import bearing_ray_world, box_corners
 from docking.localiser import TargetLocaliser
 from docking.view_check import project_point
 from pipelines.episode.context import EpisodeContext
@@ -61,9 +61,14 @@ class VerifiedSearchThenDock(SearchThenDock):
         hyps = self.hypotheses
         was_live = {h.id for h in hyps.items if hyps.live(h)}
         self._agreeing = self._assign(step, pose, image, T, detections)
+        others: list[tuple[Probe, object]] | None = None  # the frame's other objects, localised when first needed
         for h in hyps.items:
             if h.id not in self._agreeing and pose not in h.support and self._should_see(h, pose, T):
                 h.unseen.add(pose)
+                if h.checkable:
+                    others = self._other_objects(image, T) if others is None else others
+                    if any(self._covers(h, probe, box, T) for probe, box in others):
+                        h.contradicted.add(pose)
         dropped = [h.id for h in hyps.items if h.id in was_live and not hyps.live(h)]
         if dropped:
             self._event = "dropped " + ",".join(map(str, dropped))
@@ -90,11 +95,36 @@ class VerifiedSearchThenDock(SearchThenDock):
                 if found.from_depth and h.id not in self._depth_read:
                     self._depth_read.add(h.id)
                     self._refined.add(h.id)
+                    h.checkable = self.cfg.other_objects_contradict and hasattr(self.ctx.detector, "detect_others")
             h.support.add(pose)
             h.unseen.discard(pose)
             h.last_step = step
             self._fresh.add(h.id)
         return backed
+
+    def _other_objects(self, image: str, T: np.ndarray) -> list[tuple[Probe, object]]:
+        """The frame's boxes of other instances (the detector's `detect_others`; none without it),
+        each localised on its own as a `Probe`, with its box."""
+        detect_others = getattr(self.ctx.detector, "detect_others", None)
+        if detect_others is None:
+            return []
+        intrinsics = self.ctx.scene.intrinsics
+        out = []
+        for det in detect_others(image, self.ctx.target_ids):
+            one = self.new_localiser().localise(image, T, det.box)
+            if one is not None:
+                out.append((Probe(one.xyz_m, T[:3, 3].copy(), bearing_ray_world(det.box, intrinsics, T), one.estimate in BEARING_ONLY), det.box))
+        return out
+
+    def _covers(self, h: Hypothesis, probe: Probe, box, T: np.ndarray) -> bool:
+        """Whether another object's box stands where `h` lies: h projects inside the box's columns
+        and the box's single-view point lies within the probe's agree radius of h (x-y)."""
+        u, _, z = project_point(h.xyz_m, T, self.ctx.scene.intrinsics)
+        x0, _, x1, _ = box_corners(box)
+        if probe.bearing_only or not (z > 0 and x0 <= u <= x1):
+            return False  # without depth, where the other object stands along its bearing is a guess
+        # the point itself, not the ray: along a bearing every object in front of or behind h would qualify
+        return float(np.hypot(*(probe.xyz_m[:2] - h.xyz_m[:2]))) <= self.hypotheses.radius_m(probe)
 
     def _should_see(self, h: Hypothesis, pose: int, T: np.ndarray) -> bool:
         """Whether the frame at `pose` should show `h`: it projects inside the middle of the image
@@ -152,6 +182,9 @@ class VerifiedSearchThenDock(SearchThenDock):
         in_view = h.id in self._agreeing
         if hyps.confirmed(h) and (in_view or len(h.support) >= self.cfg.stop_views):
             self._event = f"verified {h.id}"
+            return True
+        if h.checkable and pose in h.unseen and not h.contradicted and hyps.live(h):
+            self._event = f"silent at {h.id}: a miss"  # nothing else stands there
             return True
         h.tried.add(pose)
         if len(h.tried) < self.cfg.destination_tries and hyps.eligible(h):

@@ -50,6 +50,19 @@ class GroundTruthDetector:
     def detect(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
         return best_first([Detection(b, 1.0) for b in self.scene.image(image_name).boxes if b.instance_id in target_ids])
 
+    def detect_others(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
+        """The frame's boxes of other instances, as themselves (never background)."""
+        return others_as_themselves(self.scene.image(image_name).boxes, target_ids)
+
+
+def others_as_themselves(boxes, target_ids: frozenset[int], reported: frozenset[int] = frozenset()) -> list[Detection]:
+    """Detections of a frame's boxes of other instances (not the target, not background), leaving
+    out those at the indices `reported` (already reported as the target: relabelled false positives)."""
+    return best_first([
+        Detection(b, 1.0) for k, b in enumerate(boxes)
+        if b.instance_id not in target_ids and b.instance_id != BACKGROUND_ID and k not in reported
+    ])
+
 
 def exact_count(ratio: float, n: int) -> int:
     """``round(ratio * n)``, halves rounded up (not to even): the paper's "r × N boxes"."""
@@ -137,6 +150,11 @@ class NoisyDetector:
             out.append(Detection(Box(b.xmin, b.ymin, b.xmax, b.ymax, label, b.difficulty), 1.0, relabelled_from=b.instance_id))
         return best_first(out)
 
+    def detect_others(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
+        """The frame's boxes of other instances as themselves, the relabelled ones left out (they are reported as the target)."""
+        relabelled = self.noisy_scene(target_ids).relabelled.get(image_name, ()) if target_ids else ()
+        return others_as_themselves(self.scene.image(image_name).boxes, target_ids, frozenset(relabelled))
+
 
 @dataclass
 class PerBoxNoisyDetector:
@@ -168,3 +186,10 @@ class PerBoxNoisyDetector:
                 relabelled = Box(b.xmin, b.ymin, b.xmax, b.ymax, label, b.difficulty)
                 out.append(Detection(relabelled, 1.0, relabelled_from=b.instance_id))
         return best_first(out)
+
+    def detect_others(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
+        """The frame's boxes of other instances as themselves, those relabelled as the target left out."""
+        boxes = self.scene.image(image_name).boxes
+        u = self.frame_draws(image_name)
+        relabelled = {k for k, (b, draw) in enumerate(zip(boxes, u)) if b.instance_id not in target_ids and draw < self.fp and target_ids}
+        return others_as_themselves(boxes, target_ids, frozenset(relabelled))
