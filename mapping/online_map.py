@@ -39,11 +39,13 @@ prefer spinning in place through every heading of the spots already reached). No
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from mapping import _raycast
 from mapping.grid import GridSpec, Label, LabelledGrid
 from mapping.posegraph import ACTION_NAMES, BLOCKED, PoseGraph
 from mapping.slice import footprint_mask
@@ -52,6 +54,11 @@ _OCC = np.uint8(Label.OCCLUSION)
 _EMPTY = np.uint8(Label.EMPTY)
 _UNKNOWN = np.uint8(Label.UNKNOWN)
 _CAND = np.uint8(Label.CANDIDATE)
+# bool (256,) by label, the labels `_raycast.kept_cells` drops: not a hypothesis cell (known EMPTY or
+# OCCLUSION); OCCLUSION; none
+_NOT_HYPOTHESIS = np.isin(np.arange(256), [Label.EMPTY, Label.OCCLUSION])
+_IS_OCCLUSION = np.arange(256) == Label.OCCLUSION
+_KEEP_ALL = np.zeros(256, dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -71,28 +78,26 @@ class RayFan:
 
 def ray_fan(spec: GridSpec, xy_m: np.ndarray, heading_rad: float, hfov_rad: float, range_m: tuple[float, float]) -> RayFan:
     """The rays of a camera at world `xy_m` facing `heading_rad`, sampled every half cell."""
-    step = 0.5 * spec.cell_size_m
+    dist, offsets, far_enough, near = _fan_geometry(spec.cell_size_m, hfov_rad, tuple(range_m))
+    xy = np.asarray(xy_m, dtype=np.float64)
+    ang = heading_rad + offsets
+    ox, oy = spec.origin_xy_m
+    cells, all_own = _raycast.fan_cells(float(xy[0]), float(xy[1]), np.cos(ang), np.sin(ang), dist, float(ox), float(oy),
+                                        float(spec.cell_size_m), int(spec.shape[0]), int(spec.shape[1]))  # fmt: skip
+    return RayFan(cells, far_enough, all_own & near)
+
+
+@functools.lru_cache(maxsize=16)
+def _fan_geometry(cell_size_m: float, hfov_rad: float, range_m: tuple[float, float]) -> tuple[np.ndarray, ...]:
+    """A fan's pose-independent part (read-only): the samples' distances (metres), the rays' angles
+    off the heading (radians), which samples are far enough, which are near enough to be own."""
+    step = 0.5 * cell_size_m
     dist = np.arange(1, int(np.ceil(range_m[1] / step)) + 1) * step
     n_rays = max(2, int(np.ceil(hfov_rad * range_m[1] / step)) + 1)
-    ang = heading_rad + np.linspace(-0.5 * hfov_rad, 0.5 * hfov_rad, n_rays)
-    pts = np.asarray(xy_m, dtype=np.float64)[None, None, :] + dist[None, :, None] * np.stack([np.cos(ang), np.sin(ang)], -1)[:, None, :]
-    rc = spec.world_to_cell(pts)
-    cells = np.where(spec.contains(rc), spec.flat_index(rc), -1)
-    own_cell = spec.flat_index(spec.world_to_cell(np.asarray(xy_m)))
-    return RayFan(cells.astype(np.int64), dist >= range_m[0], (cells == own_cell).all(axis=0) & (dist < spec.cell_size_m * 1.5))
-
-
-def unique_sorted(a: np.ndarray) -> np.ndarray:
-    """`np.unique` of an int array by sorting (numpy's hash-based unique is slower at these sizes)."""
-    a = np.sort(a, axis=None)
-    return a[np.concatenate(([True], a[1:] != a[:-1]))] if a.size else a
-
-
-def _before_occluder(fan: RayFan, labels_flat: np.ndarray) -> np.ndarray:
-    """bool (R, S): samples up to and including the first occluding one (outside the grid stops a ray)."""
-    lab = np.where(fan.cells >= 0, labels_flat[np.maximum(fan.cells, 0)], _OCC)
-    occ = (lab == _OCC) & ~fan.own[None, :]
-    return (np.cumsum(occ, axis=1) - occ) == 0
+    out = (dist, np.linspace(-0.5 * hfov_rad, 0.5 * hfov_rad, n_rays), dist >= range_m[0], dist < cell_size_m * 1.5)
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 @dataclass
@@ -139,7 +144,17 @@ class OnlineMap:
         self._disc: np.ndarray | None = None  # the footprint disc as a structuring element (`_near`)
         self._footprinted = np.zeros(0, dtype=self.graph.position_id.dtype)
         self._fans: dict[int, RayFan] = {}
-        self._views: dict[int, tuple[int, np.ndarray]] = {}
+        # the predicted-view cache: a pose's view, computed at map version `_view_at` (-1: never), is
+        # stale once `_ray_max` (the latest `changed_at` among the cells its rays cross) exceeds that;
+        # `_bits` row c has bit p set when pose p's rays cross cell c, so `observe` updates
+        # `_ray_max` from the cells it changed (`_raycast.mark_changed`) without looking at every pose
+        n = self.graph.n_poses
+        self._views: dict[int, np.ndarray] = {}
+        self._view_at = np.full(n, -1, dtype=np.int64)
+        self._ray_max = np.full(n, -1, dtype=np.int64)
+        self._registered = np.zeros(n, dtype=bool)
+        self._bits = np.zeros((self.truth.spec.n_cells, (n + 63) // 64), dtype=np.uint64)
+        self._mark = np.zeros(self.truth.spec.n_cells, dtype=bool)  # scratch of the `_raycast` kernels
 
     @property
     def grid(self) -> LabelledGrid:
@@ -181,21 +196,25 @@ class OnlineMap:
         if changed.size or learnt:
             self.version += 1  # the map changed: what was planned on it is stale
         self.changed_at[changed] = self.version
+        if changed.size:
+            _raycast.mark_changed(self._bits, changed, self._ray_max, self.version)
         return changed, seen
 
     def _ray_sensor(self, pose: int) -> tuple[np.ndarray, np.ndarray]:
         """The simulated sensor (the module's): reveal the true labels up to the first occluder."""
         fan = self.fan(pose)
         truth = self.truth.labels.ravel()
-        keep = _before_occluder(fan, truth)
-        cells = unique_sorted(fan.cells[keep & (fan.cells >= 0)])
+        cells = _raycast.kept_cells(fan.cells, fan.own, np.ones(fan.own.size, dtype=bool), truth, _KEEP_ALL, self._mark)
         flat = self.labels.ravel()
         own = self.truth.spec.flat_index(self.truth.spec.world_to_cell(self.graph.position_xy_m[pose]))
-        cells = np.union1d(cells, [own]) if 0 <= own < flat.size else cells
+        if 0 <= own < flat.size:  # the camera's own cell, in order (what `np.union1d` gives, without its sort)
+            i = int(np.searchsorted(cells, own))
+            if i == cells.size or cells[i] != own:
+                cells = np.concatenate((cells[:i], np.array([own], dtype=cells.dtype), cells[i:]))
         revealed = cells[flat[cells] == _UNKNOWN]
         flat[revealed] = truth[revealed]
-        seen = unique_sorted(fan.cells[keep & fan.far_enough[None, :] & (fan.cells >= 0)])
-        return revealed, seen[truth[seen] != _OCC]
+        seen = _raycast.kept_cells(fan.cells, fan.own, fan.far_enough, truth, _IS_OCCLUSION, self._mark)
+        return revealed, seen
 
     def _sliced_frame(self, pose: int) -> tuple[np.ndarray, np.ndarray]:
         """The depth frame sliced by the z-band (`mapping.frame_slice`), accumulated with the
@@ -221,9 +240,7 @@ class OnlineMap:
         self.labels[...] = labels
         fan = self.fan(pose)
         flat = self.labels.ravel()
-        keep = _before_occluder(fan, flat) & fan.far_enough[None, :] & (fan.cells >= 0)
-        seen = unique_sorted(fan.cells[keep])
-        return changed, seen[(flat[seen] != _EMPTY) & (flat[seen] != _OCC)]
+        return changed, _raycast.kept_cells(fan.cells, fan.own, fan.far_enough, flat, _NOT_HYPOTHESIS, self._mark)
 
     def _near(self, mask: np.ndarray) -> np.ndarray:
         """bool (rows, cols): cells whose square overlaps the footprint disc around a cell of `mask`
@@ -245,29 +262,28 @@ class OnlineMap:
     def predicted_view(self, pose: int) -> np.ndarray:
         """int64 flat hypothesis cells a known pose is predicted to see (UNKNOWN is see-through),
         ascending; recomputed only when a cell on its rays was revealed since the last call."""
-        pose = int(pose)
-        fan = self.fan(pose)
-        hit = self._views.get(pose)
-        if hit is not None:
-            at, view = hit
-            if self._ray_cells(pose).size == 0 or self.changed_at[self._ray_cells(pose)].max() <= at:
-                return view
-        flat = self.labels.ravel()
-        keep = _before_occluder(fan, flat) & fan.far_enough[None, :] & (fan.cells >= 0)
-        cells = unique_sorted(fan.cells[keep])
-        lab = flat[cells]
-        view = cells[(lab != _EMPTY) & (lab != _OCC)]
-        self._views[pose] = (self.version, view)
-        return view
+        return self.predicted_views(np.array([pose], dtype=np.int64))[0]
 
-    def _ray_cells(self, pose: int) -> np.ndarray:
-        key = -1 - pose
-        hit = self._views.get(key)
-        if hit is None:
-            c = self.fan(pose).cells
-            hit = (0, unique_sorted(c[c >= 0]))
-            self._views[key] = hit
-        return hit[1]
+    def predicted_views(self, poses: np.ndarray) -> list[np.ndarray]:
+        """`predicted_view` of each of `poses`, in order (one staleness check for them all)."""
+        poses = np.asarray(poses, dtype=np.int64)
+        for p in poses[~self._registered[poses]]:
+            self._register(int(p))
+        at = self._view_at[poses]
+        stale = poses[(at < 0) | (self._ray_max[poses] > at)]
+        if stale.size:
+            flat = self.labels.ravel()
+            for p in stale.tolist():
+                fan = self.fan(p)
+                self._views[p] = _raycast.kept_cells(fan.cells, fan.own, fan.far_enough, flat, _NOT_HYPOTHESIS, self._mark)
+            self._view_at[stale] = self.version
+        views = self._views
+        return [views[p] for p in poses.tolist()]
+
+    def _register(self, pose: int) -> None:
+        """Track which cells `pose`'s rays cross (`_bits`), and the latest change among them (`_ray_max`)."""
+        self._ray_max[pose] = _raycast.register_rays(self._bits, self.fan(pose).cells, pose, self.changed_at)
+        self._registered[pose] = True
 
     def known_graph(self) -> PoseGraph:
         """The world's pose graph with the unknown moves BLOCKED: moves out of unvisited poses, except
