@@ -129,8 +129,8 @@ class OnlineSearchThenDock:
         n = self.ctx.bundle.pose_graph.n_poses
         counts = np.zeros(n, dtype=np.int64)
         parts = []
-        for p in np.flatnonzero(self.map.known):
-            view = self.map.predicted_view(int(p))
+        known = np.flatnonzero(self.map.known)
+        for p, view in zip(known.tolist(), self.map.predicted_views(known)):
             j = np.searchsorted(cand, view)
             cols = j[(j < cand.size) & (cand[np.minimum(j, cand.size - 1)] == view)].astype(np.int32)
             parts.append(cols)
@@ -299,10 +299,11 @@ class OnlineSearchThenDock:
         if at_end:
             return STOP
         t0 = time.perf_counter()
-        views = {int(p): self.map.predicted_view(int(p)) for p in np.flatnonzero(self.map.known)}
+        known = np.flatnonzero(self.map.known)
+        views = dict(zip(known.tolist(), self.map.predicted_views(known)))
         visible = np.zeros(self.growing.probs.shape[0], dtype=bool)
-        for cells in views.values():
-            visible[cells] = True
+        if views:
+            visible[np.concatenate(list(views.values()))] = True
         self.growing.revive(visible, self.map.hypothesis_mask(), revive_mass(self.ctx.planner))
         seed = (int(self.ctx.spec.seed) * 1_000_003 + self._step) % (2**31 - 1)
         st = plan_known(self.map.known_graph(), self.map.known, self.map.visited, views, self.growing.probs, pose, self.ctx.planner, seed)
