@@ -159,19 +159,25 @@ def plan_known(
     poses = np.flatnonzero(known)
     local = np.full(graph.n_poses, -1, dtype=np.int64)
     local[poses] = np.arange(poses.size)
-    rows = [views[int(p)] for p in poses]
+    rows = [views[p] for p in poses.tolist()]
     lengths = np.array([r.size for r in rows], dtype=np.int64)
     flat = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
-    cells = np.sort(flat)
-    cells = cells[np.concatenate(([True], cells[1:] != cells[:-1]))] if cells.size else cells
-    cells = cells[probs[cells] > 0]
+    # the columns: the cells some known pose sees that hold mass, ascending (a mask over the flat
+    # cells, not a sort and a search over every pose's view: those cost ~3 ms a step at ~1000 poses)
+    in_view = np.zeros(probs.shape[0], dtype=bool)
+    in_view[flat] = True
+    cells = np.flatnonzero(in_view & (probs > 0))
     elsewhere = max(0.0, 1.0 - float(probs[cells].sum()))
     prior = np.append(probs[cells], elsewhere)
-    j = np.searchsorted(cells, flat)
-    ok = (j < cells.size) & (cells[np.minimum(j, max(cells.size - 1, 0))] == flat) if cells.size else np.zeros(flat.size, dtype=bool)
-    row_of = np.repeat(np.arange(poses.size), lengths)
-    indptr = np.zeros(poses.size + 1, dtype=np.int64)
-    np.cumsum(np.bincount(row_of[ok], minlength=poses.size), out=indptr[1:])
+    column = np.full(probs.shape[0], -1, dtype=np.int64)
+    column[cells] = np.arange(cells.size)
+    j = column[flat]
+    ok = j >= 0
+    kept = np.zeros(flat.size + 1, dtype=np.int64)  # kept[i]: columns among the first i entries of `flat`
+    np.cumsum(ok, out=kept[1:])
+    ends = np.zeros(poses.size + 1, dtype=np.int64)
+    np.cumsum(lengths, out=ends[1:])
+    indptr = kept[ends]
     indices = j[ok].astype(np.int32)  # rows stay in order and ascending within a row
     vis = VisibilityCache(np.arange(cells.size + 1, dtype=np.int64), indptr, indices)
     nxt = graph.next_pose[poses]
