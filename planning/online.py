@@ -54,6 +54,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from mapping.posegraph import BLOCKED, PoseGraph
 from mapping.visibility import VisibilityCache
@@ -115,6 +116,39 @@ class GrowingBelief:
         return entropy(self.probs)
 
 
+@njit(cache=True)
+def _columns(flat, lengths, probs):  # pragma: no cover - compiled
+    """The planner's columns from the known poses' views (`flat`: the views one after another,
+    `lengths`: each view's length): int64 ascending cells some view holds that have mass, and the
+    CSR (int64 indptr, int32 indices) of each view's columns, in view order. Compiled: a sort and a
+    search over every view's cells cost ~3 ms a step at a thousand known poses."""
+    n = probs.size
+    in_view = np.zeros(n, dtype=np.bool_)
+    for c in flat:
+        in_view[c] = True
+    column = np.full(n, -1, dtype=np.int64)
+    k = 0
+    for c in range(n):
+        if in_view[c] and probs[c] > 0:
+            column[c] = k
+            k += 1
+    cells = np.empty(k, dtype=np.int64)
+    indptr = np.zeros(lengths.size + 1, dtype=np.int64)
+    indices = np.empty(flat.size, dtype=np.int32)
+    m = 0
+    i = 0
+    for r in range(lengths.size):
+        for _ in range(lengths[r]):
+            j = column[flat[i]]
+            i += 1
+            if j >= 0:
+                cells[j] = flat[i - 1]
+                indices[m] = j
+                m += 1
+        indptr[r + 1] = m
+    return cells, indptr, indices[:m].copy()
+
+
 @dataclass(frozen=True)
 class OnlinePlanStats:
     """One planning step on the known map.
@@ -162,23 +196,9 @@ def plan_known(
     rows = [views[p] for p in poses.tolist()]
     lengths = np.array([r.size for r in rows], dtype=np.int64)
     flat = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
-    # the columns: the cells some known pose sees that hold mass, ascending (a mask over the flat
-    # cells, not a sort and a search over every pose's view: those cost ~3 ms a step at ~1000 poses)
-    in_view = np.zeros(probs.shape[0], dtype=bool)
-    in_view[flat] = True
-    cells = np.flatnonzero(in_view & (probs > 0))
+    cells, indptr, indices = _columns(flat, lengths, probs)
     elsewhere = max(0.0, 1.0 - float(probs[cells].sum()))
     prior = np.append(probs[cells], elsewhere)
-    column = np.full(probs.shape[0], -1, dtype=np.int64)
-    column[cells] = np.arange(cells.size)
-    j = column[flat]
-    ok = j >= 0
-    kept = np.zeros(flat.size + 1, dtype=np.int64)  # kept[i]: columns among the first i entries of `flat`
-    np.cumsum(ok, out=kept[1:])
-    ends = np.zeros(poses.size + 1, dtype=np.int64)
-    np.cumsum(lengths, out=ends[1:])
-    indptr = kept[ends]
-    indices = j[ok].astype(np.int32)  # rows stay in order and ascending within a row
     vis = VisibilityCache(np.arange(cells.size + 1, dtype=np.int64), indptr, indices)
     nxt = graph.next_pose[poses]
     nxt = np.where(nxt == BLOCKED, BLOCKED, local[np.maximum(nxt, 0)]).astype(np.int32)
