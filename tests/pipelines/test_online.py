@@ -12,7 +12,7 @@ from pipelines.episode.online import OnlineSearchThenDock
 from pipelines.episode.runner import play_episode
 from pipelines.episode.spec import EpisodeSpec
 from planning.config import PlannerConfig
-from planning.online import GrowingBelief, revive_mass
+from planning.online import GrowingBelief, _columns, revive_mass
 from tests.avd_fixtures import starts_by_name
 
 
@@ -31,6 +31,35 @@ def test_growing_belief_rule():
     assert np.flatnonzero(b.probs).tolist() == [3, 4] and np.isclose(b.probs.sum(), 1.0)
     assert b.update(hyp, np.array([1], dtype=np.int64), 1)  # impossible under the deterministic model
     assert np.isclose(b.probs.sum(), 1.0) and b.probs[1] == 0
+
+
+def _columns_numpy(views: list[np.ndarray], probs: np.ndarray):
+    """`plan_known`'s columns as numpy formed them before `_columns` (the reference)."""
+    lengths = np.array([r.size for r in views], dtype=np.int64)
+    flat = np.concatenate(views) if views else np.zeros(0, dtype=np.int64)
+    cells = np.sort(flat)
+    cells = cells[np.concatenate(([True], cells[1:] != cells[:-1]))] if cells.size else cells
+    cells = cells[probs[cells] > 0]
+    j = np.searchsorted(cells, flat)
+    ok = (j < cells.size) & (cells[np.minimum(j, max(cells.size - 1, 0))] == flat) if cells.size else np.zeros(flat.size, dtype=bool)
+    row_of = np.repeat(np.arange(len(views)), lengths)
+    indptr = np.zeros(len(views) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(row_of[ok], minlength=len(views)), out=indptr[1:])
+    return cells, indptr, j[ok].astype(np.int32)
+
+
+def test_columns_are_the_numpy_columns():
+    """The planner's columns (cells some view holds that have mass) and each view's CSR row, on
+    random views (empty ones included) and beliefs with zero-mass cells."""
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        n = int(rng.integers(1, 200))
+        probs = rng.random(n) * (rng.random(n) < 0.6)
+        views = [np.unique(rng.integers(0, n, size=int(rng.integers(0, 25)))).astype(np.int64) for _ in range(int(rng.integers(0, 12)))]
+        lengths = np.array([v.size for v in views], dtype=np.int64)
+        flat = np.concatenate(views) if views else np.zeros(0, dtype=np.int64)
+        for got, want in zip(_columns(flat, lengths, probs), _columns_numpy(views, probs)):
+            assert got.dtype == want.dtype and np.array_equal(got, want)
 
 
 def test_revive_when_known_poses_see_no_mass():
