@@ -10,6 +10,7 @@ a numpy formulation exactly (tests/mapping/test_raycast.py keeps that formulatio
 two on random grids and fans); the numpy one costs ~0.5 ms a pose, called for every known pose each
 step.
 
+A fan is walked as runs of one cell (`fan_runs`, made once a pose): the same cells in half the steps.
 The kernels call no compiled function of another file, so numba's own per-file cache check
 (``cache=True``) is enough here (`planning._jitcache` is for the planner's cross-file inlining).
 """
@@ -78,18 +79,126 @@ def kept_cells(cells, own, take, labels, drop, mark):  # pragma: no cover - comp
     return out[:n].copy()
 
 
+#: `fan_runs` flags of a run: some sample is taken; some sample up to and including the run's first
+#: sample that is not `own` is taken; some sample is not `own` (an OCCLUSION cell, or outside the
+#: grid, stops the ray there)
+TAKE_ANY, TAKE_TO_STOP, STOPS = 1, 2, 4
+
+
 @njit(cache=True)
-def register_rays(bits, cells, pose, changed_at):  # pragma: no cover - compiled
-    """Record that `pose`'s rays cross the in-grid cells of `cells` (int64 (R, S), -1 outside): bit
-    `pose` of their rows of `bits` (uint64 (n_cells, W)). Returns the largest `changed_at` among
-    them (-1 for none): the pose's `ray_max` now."""
+def fan_runs(cells, own, take):  # pragma: no cover - compiled
+    """Each ray's samples as runs of one cell (half-cell samples give about two a cell): int32
+    (R, L) the runs' cells (-1 outside the grid), uint8 (R, L) their flags (`TAKE_ANY`, ...), int64
+    (R,) runs per ray. `kept_runs` on these is `kept_cells` with `take`, in half the steps."""
+    n_r, n_s = cells.shape
+    run_cells = np.full((n_r, n_s), -1, dtype=np.int32)  # -1 past each ray's runs too
+    flags = np.zeros((n_r, n_s), dtype=np.uint8)
+    n_runs = np.zeros(n_r, dtype=np.int64)
+    for r in range(n_r):
+        n_runs[r] = _ray_runs(cells[r], own, take, run_cells[r], flags[r])
+    width = max(1, n_runs.max()) if n_r else 1
+    return run_cells[:, :width].copy(), flags[:, :width].copy(), n_runs
+
+
+@njit(cache=True)
+def fan_runs_at(x, y, cos_a, sin_a, dist, ox, oy, cell, rows, cols, near, take):  # pragma: no cover - compiled
+    """`fan_runs` of the fan `fan_cells` gives (own samples: the `near` ones where every ray lies
+    in the camera's cell), without keeping the fan's cells."""
+    cells, all_own = fan_cells(x, y, cos_a, sin_a, dist[: _near_end(near)], ox, oy, cell, rows, cols)
+    own = np.zeros(dist.size, dtype=np.bool_)
+    own[: all_own.size] = all_own & near[: all_own.size]
+    n_r, n_s = cos_a.size, dist.size
+    run_cells = np.full((n_r, n_s), -1, dtype=np.int32)  # -1 past each ray's runs too
+    flags = np.zeros((n_r, n_s), dtype=np.uint8)
+    n_runs = np.zeros(n_r, dtype=np.int64)
+    ray = np.empty(n_s, dtype=np.int64)
+    for r in range(n_r):
+        for s in range(n_s):
+            col = np.int64(math.floor((x + dist[s] * cos_a[r] - ox) / cell))
+            row = np.int64(math.floor((y + dist[s] * sin_a[r] - oy) / cell))
+            ray[s] = row * cols + col if (row >= 0 and row < rows and col >= 0 and col < cols) else np.int64(-1)
+        n_runs[r] = _ray_runs(ray, own, take, run_cells[r], flags[r])
+    width = max(1, n_runs.max()) if n_r else 1
+    return run_cells[:, :width].copy(), flags[:, :width].copy(), n_runs
+
+
+@njit(cache=True)
+def _near_end(near):  # pragma: no cover - compiled
+    """One past the last True of `near` (0 if none)."""
+    for s in range(near.size - 1, -1, -1):
+        if near[s]:
+            return s + 1
+    return 0
+
+
+@njit(cache=True, inline="always")
+def _ray_runs(ray, own, take, run_cells, flags):  # pragma: no cover - compiled
+    """One ray's samples (`ray`: flat cells) as runs into `run_cells`, `flags`; returns the run count."""
+    k = -1
+    run = np.int64(-2)  # no cell
+    f = 0
+    for s in range(ray.size):
+        c = ray[s]
+        if c != run:
+            if k >= 0:
+                flags[k] = f
+            k += 1
+            run = c
+            run_cells[k] = c
+            f = 0
+        if take[s]:
+            f |= TAKE_ANY if f & STOPS else TAKE_ANY | TAKE_TO_STOP
+        if not own[s]:
+            f |= STOPS
+    if k >= 0:
+        flags[k] = f
+    return k + 1
+
+
+@njit(cache=True)
+def kept_runs(run_cells, flags, n_runs, labels, drop, mark):  # pragma: no cover - compiled
+    """`kept_cells` of a fan given as `fan_runs` (the same cells, ascending)."""
+    lo, hi = labels.size, -1
+    for r in range(n_runs.size):
+        for k in range(n_runs[r]):
+            c = run_cells[r, k]
+            f = flags[r, k]
+            if c < 0:
+                if f & STOPS:
+                    break
+                continue
+            lab = labels[c]
+            stops = lab == 1 and (f & STOPS) != 0  # Label.OCCLUSION
+            if not drop[lab] and (f & (TAKE_TO_STOP if stops else TAKE_ANY)) != 0:
+                mark[c] = True
+                lo = min(lo, c)
+                hi = max(hi, c)
+            if stops:
+                break
+    out = np.empty(max(hi - lo + 1, 0), dtype=np.int64)
+    n = 0
+    for c in range(lo, hi + 1):
+        if mark[c]:
+            mark[c] = False
+            out[n] = c
+            n += 1
+    return out[:n].copy()
+
+
+@njit(cache=True)
+def register_rays(bits, run_cells, n_runs, pose, changed_at):  # pragma: no cover - compiled
+    """Record that `pose`'s rays cross the in-grid cells of its `fan_runs`: bit `pose` of their
+    rows of `bits` (uint64 (n_cells, W)). Returns the largest `changed_at` among them (-1 for none):
+    the pose's `ray_max` now."""
     w = pose >> 6
     b = np.uint64(1) << np.uint64(pose & 63)
     latest = -1
-    for c in cells.ravel():
-        if c >= 0:
-            bits[c, w] |= b
-            latest = max(latest, changed_at[c])
+    for r in range(n_runs.size):
+        for k in range(n_runs[r]):
+            c = run_cells[r, k]
+            if c >= 0:
+                bits[c, w] |= b
+                latest = max(latest, changed_at[c])
     return latest
 
 

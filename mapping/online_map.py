@@ -78,13 +78,19 @@ class RayFan:
 
 def ray_fan(spec: GridSpec, xy_m: np.ndarray, heading_rad: float, hfov_rad: float, range_m: tuple[float, float]) -> RayFan:
     """The rays of a camera at world `xy_m` facing `heading_rad`, sampled every half cell."""
+    args, far_enough, near = _fan_inputs(spec, xy_m, heading_rad, hfov_rad, range_m)
+    cells, all_own = _raycast.fan_cells(*args)
+    return RayFan(cells, far_enough, all_own & near)
+
+
+def _fan_inputs(spec: GridSpec, xy_m: np.ndarray, heading_rad: float, hfov_rad: float, range_m: tuple[float, float]) -> tuple:
+    """(the arguments of `_raycast.fan_cells`, far-enough samples, near-enough-to-be-own samples) of a fan."""
     dist, offsets, far_enough, near = _fan_geometry(spec.cell_size_m, hfov_rad, tuple(range_m))
     xy = np.asarray(xy_m, dtype=np.float64)
     ang = heading_rad + offsets
     ox, oy = spec.origin_xy_m
-    cells, all_own = _raycast.fan_cells(float(xy[0]), float(xy[1]), np.cos(ang), np.sin(ang), dist, float(ox), float(oy),
-                                        float(spec.cell_size_m), int(spec.shape[0]), int(spec.shape[1]))  # fmt: skip
-    return RayFan(cells, far_enough, all_own & near)
+    args = (float(xy[0]), float(xy[1]), np.cos(ang), np.sin(ang), dist, float(ox), float(oy), float(spec.cell_size_m), int(spec.shape[0]), int(spec.shape[1]))
+    return args, far_enough, near
 
 
 @functools.lru_cache(maxsize=16)
@@ -150,6 +156,7 @@ class OnlineMap:
         # `_ray_max` from the cells it changed (`_raycast.mark_changed`) without looking at every pose
         n = self.graph.n_poses
         self._views: dict[int, np.ndarray] = {}
+        self._runs: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # `_raycast.fan_runs` of each registered pose
         self._view_at = np.full(n, -1, dtype=np.int64)
         self._ray_max = np.full(n, -1, dtype=np.int64)
         self._registered = np.zeros(n, dtype=bool)
@@ -274,15 +281,19 @@ class OnlineMap:
         if stale.size:
             flat = self.labels.ravel()
             for p in stale.tolist():
-                fan = self.fan(p)
-                self._views[p] = _raycast.kept_cells(fan.cells, fan.own, fan.far_enough, flat, _NOT_HYPOTHESIS, self._mark)
+                self._views[p] = _raycast.kept_runs(*self._runs[p], flat, _NOT_HYPOTHESIS, self._mark)
             self._view_at[stale] = self.version
         views = self._views
         return [views[p] for p in poses.tolist()]
 
     def _register(self, pose: int) -> None:
-        """Track which cells `pose`'s rays cross (`_bits`), and the latest change among them (`_ray_max`)."""
-        self._ray_max[pose] = _raycast.register_rays(self._bits, self.fan(pose).cells, pose, self.changed_at)
+        """Make `pose`'s fan runs (`_runs`, what its predicted view walks); track which cells its rays
+        cross (`_bits`), and the latest change among them (`_ray_max`)."""
+        g = self.graph
+        args, far_enough, near = _fan_inputs(self.truth.spec, g.position_xy_m[pose], float(g.heading_rad[pose]), self.hfov_rad, self.range_m)
+        runs = _raycast.fan_runs_at(*args, near, far_enough)  # the fan itself is made only if `fan` asks
+        self._runs[pose] = runs
+        self._ray_max[pose] = _raycast.register_rays(self._bits, runs[0], runs[2], pose, self.changed_at)
         self._registered[pose] = True
 
     def known_graph(self) -> PoseGraph:

@@ -1,7 +1,7 @@
 """The compiled ray-casting kernels of `mapping.online_map` against the numpy formulation they
 replaced (kept here as the reference): the same fans, the same kept cells on random grids and fans
-(fans leaving the grid, own-cell samples), and the predicted-view cache recomputing a view exactly
-when a cell on its rays changed."""
+(fans leaving the grid, own-cell samples), walked sample by sample or as runs of one cell, and the
+predicted-view cache recomputing a view exactly when a cell on its rays changed."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 from mapping import _raycast
 from mapping.grid import GridSpec, Label, LabelledGrid
-from mapping.online_map import OnlineMap, RayFan, ray_fan
+from mapping.online_map import OnlineMap, RayFan, _fan_inputs, ray_fan
 from mapping.posegraph import ACTION_NAMES, BLOCKED, PoseGraph
 
 _OCC = np.uint8(Label.OCCLUSION)
@@ -60,7 +60,8 @@ def predicted_view_reference(m: OnlineMap, pose: int) -> np.ndarray:
 # -- fans ------------------------------------------------------------------------------------------
 def test_ray_fan_is_the_numpy_fan_cell_for_cell():
     """Poses inside, on the border of and outside a grid, any heading, several fields of view and
-    ranges: the same sample cells, own samples and far-enough samples as the numpy formulation."""
+    ranges: the same sample cells, own samples and far-enough samples as the numpy formulation (and
+    the runs made straight from the geometry are those of the fan)."""
     rng = np.random.default_rng(0)
     spec = GridSpec((-1.3, 0.7), 0.1, (23, 31))
     n_own = n_leaving = 0
@@ -72,6 +73,10 @@ def test_ray_fan_is_the_numpy_fan_cell_for_cell():
         got, want = ray_fan(*args), ray_fan_reference(*args)
         assert got.cells.dtype == np.int64 and got.cells.shape == want.cells.shape
         assert np.array_equal(got.cells, want.cells) and np.array_equal(got.own, want.own) and np.array_equal(got.far_enough, want.far_enough)
+        inputs, far_enough, near = _fan_inputs(*args)
+        runs = _raycast.fan_runs_at(*inputs, near, far_enough)  # the runs made without the fan: the fan's runs
+        for got_part, want_part in zip(runs, _raycast.fan_runs(want.cells, want.own, want.far_enough)):
+            assert got_part.dtype == want_part.dtype and np.array_equal(got_part, want_part)
         n_own += int(want.own.any())
         n_leaving += int((want.cells == -1).any())
     assert n_own > 0 and n_leaving > 0  # the own-cell and outside-the-grid rules were exercised
@@ -100,9 +105,13 @@ def test_kept_cells_are_the_numpy_walk_on_random_grids_and_fans(drop_labels):
         fan = _random_fan(rng, n_cells)
         take = fan.far_enough if rng.random() < 0.7 else np.ones_like(fan.far_enough)
         mark = np.zeros(n_cells, dtype=bool)
+        want = kept_reference(fan, take, labels, drop)
         got = _raycast.kept_cells(fan.cells, fan.own, take, labels, drop, mark)
-        assert got.dtype == np.int64 and np.array_equal(got, kept_reference(fan, take, labels, drop))
+        assert got.dtype == np.int64 and np.array_equal(got, want)
         assert not mark.any()  # the scratch is left clean
+        runs = _raycast.fan_runs(fan.cells, fan.own, take)
+        got = _raycast.kept_runs(*runs, labels, drop, mark)
+        assert got.dtype == np.int64 and np.array_equal(got, want) and not mark.any()
 
 
 def test_kept_cells_of_real_fans_on_a_random_map():
@@ -114,8 +123,11 @@ def test_kept_cells_of_real_fans_on_a_random_map():
     for _ in range(200):
         labels = rng.choice(_LABELS, size=spec.n_cells, p=[0.4, 0.05, 0.3, 0.25])
         fan = ray_fan(spec, rng.uniform([-0.2, -0.2], [2.7, 2.2]), float(rng.uniform(-4, 4)), math.radians(70), (0.3, 2.0))
-        got = _raycast.kept_cells(fan.cells, fan.own, fan.far_enough, labels, drop, mark)
-        assert np.array_equal(got, kept_reference(fan, fan.far_enough, labels, drop))
+        want = kept_reference(fan, fan.far_enough, labels, drop)
+        assert np.array_equal(_raycast.kept_cells(fan.cells, fan.own, fan.far_enough, labels, drop, mark), want)
+        runs = _raycast.fan_runs(fan.cells, fan.own, fan.far_enough)
+        assert runs[2].max() < fan.cells.shape[1]  # half-cell samples: fewer runs than samples
+        assert np.array_equal(_raycast.kept_runs(*runs, labels, drop, mark), want)
 
 
 # -- the predicted-view cache -----------------------------------------------------------------------
