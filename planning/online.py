@@ -127,12 +127,13 @@ def _columns(flat, lengths, probs):  # pragma: no cover - compiled
     for c in flat:
         in_view[c] = True
     column = np.full(n, -1, dtype=np.int64)
+    cells = np.empty(n, dtype=np.int64)
     k = 0
     for c in range(n):
         if in_view[c] and probs[c] > 0:
             column[c] = k
+            cells[k] = c
             k += 1
-    cells = np.empty(k, dtype=np.int64)
     indptr = np.zeros(lengths.size + 1, dtype=np.int64)
     indices = np.empty(flat.size, dtype=np.int32)
     m = 0
@@ -142,11 +143,10 @@ def _columns(flat, lengths, probs):  # pragma: no cover - compiled
             j = column[flat[i]]
             i += 1
             if j >= 0:
-                cells[j] = flat[i - 1]
                 indices[m] = j
                 m += 1
         indptr[r + 1] = m
-    return cells, indptr, indices[:m].copy()
+    return cells[:k].copy(), indptr, indices[:m].copy()
 
 
 @dataclass(frozen=True)
