@@ -7,8 +7,8 @@ cell never occluding, the occluder itself kept, labels dropped after the walk). 
 traversals (scikit-image `line`, OpenCV `LineIterator`) visit different cells than half-cell
 samples, and a change of which cells a ray reaches changes the episodes. Each kernel here mirrors
 a numpy formulation exactly (tests/mapping/test_raycast.py keeps that formulation and compares the
-two on random grids and fans); the numpy one costs ~0.5 ms a pose, called for every known pose each
-step.
+two on random grids and fans). The numpy formulation cost ~0.4 ms a fan and ~0.1-0.3 ms a view on
+Home_003_2, with a Python-level staleness check per known pose each step: most of a ~17 ms step.
 
 A fan is walked as runs of one cell (`fan_runs`, made once a pose): the same cells in half the steps.
 The kernels call no compiled function of another file, so numba's own per-file cache check

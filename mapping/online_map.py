@@ -154,6 +154,7 @@ class OnlineMap:
         # stale once `_ray_max` (the latest `changed_at` among the cells its rays cross) exceeds that;
         # `_bits` row c has bit p set when pose p's rays cross cell c, so `observe` updates
         # `_ray_max` from the cells it changed (`_raycast.mark_changed`) without looking at every pose
+        # (n_cells x n_poses bits: 1.6 MB on Home_003_2)
         n = self.graph.n_poses
         self._views: dict[int, np.ndarray] = {}
         self._runs: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # `_raycast.fan_runs` of each registered pose
