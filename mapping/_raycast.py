@@ -187,17 +187,17 @@ def kept_runs(run_cells, flags, n_runs, labels, drop, mark):  # pragma: no cover
 
 @njit(cache=True)
 def register_rays(bits, run_cells, n_runs, pose, changed_at):  # pragma: no cover - compiled
-    """Record that `pose`'s rays cross the in-grid cells of its `fan_runs`: bit `pose` of their
-    rows of `bits` (uint64 (n_cells, W)). Returns the largest `changed_at` among them (-1 for none):
-    the pose's `ray_max` now."""
-    w = pose >> 6
+    """Record that `pose`'s rays cross the in-grid cells of its `fan_runs`: bit `pose % 64` of
+    `bits[pose // 64, c]` (uint64 (W, n_cells): one pose's word row is contiguous over the cells).
+    Returns the largest `changed_at` among them (-1 for none): the pose's `ray_max` now."""
+    row = bits[pose >> 6]
     b = np.uint64(1) << np.uint64(pose & 63)
     latest = -1
     for r in range(n_runs.size):
         for k in range(n_runs[r]):
             c = run_cells[r, k]
             if c >= 0:
-                bits[c, w] |= b
+                row[c] |= b
                 latest = max(latest, changed_at[c])
     return latest
 
@@ -205,13 +205,11 @@ def register_rays(bits, run_cells, n_runs, pose, changed_at):  # pragma: no cove
 @njit(cache=True)
 def mark_changed(bits, changed, ray_max, version):  # pragma: no cover - compiled
     """Set ``ray_max[p] = version`` for every registered pose p whose rays cross a `changed` cell."""
-    n_w = bits.shape[1]
-    acc = np.zeros(n_w, dtype=np.uint64)
-    for c in changed:
-        for w in range(n_w):
-            acc[w] |= bits[c, w]
+    n_w = bits.shape[0]
     for w in range(n_w):
-        word = acc[w]
+        word = np.uint64(0)
+        for c in changed:
+            word |= bits[w, c]
         p = w * 64
         while word:
             if word & np.uint64(1):

@@ -152,7 +152,7 @@ class OnlineMap:
         self._fans: dict[int, RayFan] = {}
         # the predicted-view cache: a pose's view, computed at map version `_view_at` (-1: never), is
         # stale once `_ray_max` (the latest `changed_at` among the cells its rays cross) exceeds that;
-        # `_bits` row c has bit p set when pose p's rays cross cell c, so `observe` updates
+        # `_bits[p // 64, c]` has bit p % 64 set when pose p's rays cross cell c, so `observe` updates
         # `_ray_max` from the cells it changed (`_raycast.mark_changed`) without looking at every pose
         # (n_cells x n_poses bits: 1.6 MB on Home_003_2)
         n = self.graph.n_poses
@@ -161,7 +161,7 @@ class OnlineMap:
         self._view_at = np.full(n, -1, dtype=np.int64)
         self._ray_max = np.full(n, -1, dtype=np.int64)
         self._registered = np.zeros(n, dtype=bool)
-        self._bits = np.zeros((self.truth.spec.n_cells, (n + 63) // 64), dtype=np.uint64)
+        self._bits = np.zeros(((n + 63) // 64, self.truth.spec.n_cells), dtype=np.uint64)
         self._mark = np.zeros(self.truth.spec.n_cells, dtype=bool)  # scratch of the `_raycast` kernels
 
     @property

@@ -132,11 +132,12 @@ def test_kept_cells_of_real_fans_on_a_random_map():
 
 # -- the predicted-view cache -----------------------------------------------------------------------
 def _room(rng: np.random.Generator) -> tuple[LabelledGrid, PoseGraph]:
-    """A 24x30 grid of random labels (walls, furniture, free space) and 40 random poses in and around
-    it, each forward move leading to a random other pose."""
+    """A 24x30 grid of random labels (walls, furniture, free space) and 130 random poses in and around
+    it (more than one 64-pose word of the staleness bitset), each forward move leading to a random
+    other pose."""
     spec = GridSpec((0.0, 0.0), 0.1, (24, 30))
     labels = rng.choice(_LABELS[:3], size=spec.shape, p=[0.6, 0.1, 0.3]).astype(np.uint8)
-    n = 40
+    n = 130
     nxt = np.full((n, len(ACTION_NAMES)), BLOCKED, dtype=np.int32)
     nxt[:, ACTION_NAMES.index("forward")] = rng.integers(0, n, size=n)
     xy = rng.uniform([-0.1, -0.1], [3.1, 2.5], size=(n, 2))
