@@ -54,6 +54,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from mapping.posegraph import BLOCKED, PoseGraph
 from mapping.visibility import VisibilityCache
@@ -115,6 +116,39 @@ class GrowingBelief:
         return entropy(self.probs)
 
 
+@njit(cache=True)
+def _columns(flat, lengths, probs):  # pragma: no cover - compiled
+    """The planner's columns from the known poses' views (`flat`: the views one after another,
+    `lengths`: each view's length): int64 ascending cells some view holds that have mass, and the
+    CSR (int64 indptr, int32 indices) of each view's columns, in view order. Compiled: a sort and a
+    search over every view's cells cost ~3 ms a step at a thousand known poses."""
+    n = probs.size
+    in_view = np.zeros(n, dtype=np.bool_)
+    for c in flat:
+        in_view[c] = True
+    column = np.full(n, -1, dtype=np.int64)
+    cells = np.empty(n, dtype=np.int64)
+    k = 0
+    for c in range(n):
+        if in_view[c] and probs[c] > 0:
+            column[c] = k
+            cells[k] = c
+            k += 1
+    indptr = np.zeros(lengths.size + 1, dtype=np.int64)
+    indices = np.empty(flat.size, dtype=np.int32)
+    m = 0
+    i = 0
+    for r in range(lengths.size):
+        for _ in range(lengths[r]):
+            j = column[flat[i]]
+            i += 1
+            if j >= 0:
+                indices[m] = j
+                m += 1
+        indptr[r + 1] = m
+    return cells[:k].copy(), indptr, indices[:m].copy()
+
+
 @dataclass(frozen=True)
 class OnlinePlanStats:
     """One planning step on the known map.
@@ -159,20 +193,12 @@ def plan_known(
     poses = np.flatnonzero(known)
     local = np.full(graph.n_poses, -1, dtype=np.int64)
     local[poses] = np.arange(poses.size)
-    rows = [views[int(p)] for p in poses]
+    rows = [views[p] for p in poses.tolist()]
     lengths = np.array([r.size for r in rows], dtype=np.int64)
     flat = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
-    cells = np.sort(flat)
-    cells = cells[np.concatenate(([True], cells[1:] != cells[:-1]))] if cells.size else cells
-    cells = cells[probs[cells] > 0]
+    cells, indptr, indices = _columns(flat, lengths, probs)
     elsewhere = max(0.0, 1.0 - float(probs[cells].sum()))
     prior = np.append(probs[cells], elsewhere)
-    j = np.searchsorted(cells, flat)
-    ok = (j < cells.size) & (cells[np.minimum(j, max(cells.size - 1, 0))] == flat) if cells.size else np.zeros(flat.size, dtype=bool)
-    row_of = np.repeat(np.arange(poses.size), lengths)
-    indptr = np.zeros(poses.size + 1, dtype=np.int64)
-    np.cumsum(np.bincount(row_of[ok], minlength=poses.size), out=indptr[1:])
-    indices = j[ok].astype(np.int32)  # rows stay in order and ascending within a row
     vis = VisibilityCache(np.arange(cells.size + 1, dtype=np.int64), indptr, indices)
     nxt = graph.next_pose[poses]
     nxt = np.where(nxt == BLOCKED, BLOCKED, local[np.maximum(nxt, 0)]).astype(np.int32)
