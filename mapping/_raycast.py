@@ -24,6 +24,19 @@ from numba import njit
 
 
 @njit(cache=True)
+def _drain(mark, lo, hi):  # pragma: no cover - compiled
+    """int64 ascending cells marked in `mark[lo:hi + 1]`, clearing the marks (no sort needed)."""
+    out = np.empty(max(hi - lo + 1, 0), dtype=np.int64)
+    n = 0
+    for c in range(lo, hi + 1):
+        if mark[c]:
+            mark[c] = False
+            out[n] = c
+            n += 1
+    return out[:n].copy()
+
+
+@njit(cache=True)
 def fan_cells(x, y, cos_a, sin_a, dist, ox, oy, cell, rows, cols):  # pragma: no cover - compiled
     """int64 (R, S) flat cell of sample s of ray r (-1 outside the grid), and bool (S,) whether every
     ray's sample s lies in the camera's own cell (the flat index of (x, y)'s cell, in the grid or
@@ -69,14 +82,7 @@ def kept_cells(cells, own, take, labels, drop, mark):  # pragma: no cover - comp
                 hi = max(hi, c)
             if lab == 1 and not own[s]:  # Label.OCCLUSION
                 break
-    out = np.empty(max(hi - lo + 1, 0), dtype=np.int64)
-    n = 0
-    for c in range(lo, hi + 1):
-        if mark[c]:
-            mark[c] = False
-            out[n] = c
-            n += 1
-    return out[:n].copy()
+    return _drain(mark, lo, hi)
 
 
 #: `fan_runs` flags of a run: some sample is taken; some sample up to and including the run's first
@@ -175,14 +181,7 @@ def kept_runs(run_cells, flags, n_runs, labels, drop, mark):  # pragma: no cover
                 hi = max(hi, c)
             if stops:
                 break
-    out = np.empty(max(hi - lo + 1, 0), dtype=np.int64)
-    n = 0
-    for c in range(lo, hi + 1):
-        if mark[c]:
-            mark[c] = False
-            out[n] = c
-            n += 1
-    return out[:n].copy()
+    return _drain(mark, lo, hi)
 
 
 @njit(cache=True)
