@@ -183,9 +183,6 @@ class VerifiedSearchThenDock(SearchThenDock):
         if hyps.confirmed(h) and (in_view or len(h.support) >= self.cfg.stop_views):
             self._event = f"verified {h.id}"
             return True
-        if h.checkable and pose in h.unseen and not h.contradicted and hyps.live(h):
-            self._event = f"silent at {h.id}: a miss"  # nothing else stands there
-            return True
         h.tried.add(pose)
         if len(h.tried) < self.cfg.destination_tries and hyps.eligible(h):
             docker = self.new_docker(frozenset(h.tried))
@@ -195,6 +192,9 @@ class VerifiedSearchThenDock(SearchThenDock):
                 self._docker = docker
                 self._event = f"looking again at {h.id}"
                 return False
+        if h.checkable and pose in h.unseen and not h.contradicted and hyps.live(h):
+            self._event = f"silent at {h.id}: a miss"  # its destinations show nothing else there
+            return True
         hyps.hold(h)
         if in_view:
             self._event = f"needs another view {h.id}"
