@@ -189,10 +189,11 @@ class VerificationConfig:
     another instance that covers the hypothesis' projection and localises within the agree radius;
     the detector's `detect_others`) *contradicts* it: a false positive is another object taken for
     the target, and other views of that object name it. A contradicted hypothesis is live only
-    while its support exceeds its contradicting views; and at its destination, a hypothesis never
-    contradicted whose frame is silent there (no box of the target, none of another object) stops
-    the agent as the paper's rule does: with nothing else at that place, a missed detection is
-    the likelier explanation. Only where both are localised from depth (a bearing-only point is a
+    while its support exceeds its contradicting views; and a hypothesis never contradicted whose
+    destination and nearby second look (`destination_tries`, `look_again_max_moves`) are both silent
+    there (no box of the target, none of another object) stops the agent at the second, as the
+    paper's rule stops at the first: with nothing else at that place, a missed detection is the
+    likelier explanation. Only where both are localised from depth (a bearing-only point is a
     guess: on Home_001_2's metadata, neighbours on a shelf contradicted true hypotheses and SR at
     40 % false positives fell from 0.45 to 0.41); elsewhere the `unseen_per_view` rule. False:
     contradictions are not looked for (detectors without `detect_others` give none either)."""
