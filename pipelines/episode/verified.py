@@ -51,6 +51,8 @@ class VerifiedSearchThenDock(SearchThenDock):
         spec, vis = ctx.bundle.grid.spec, ctx.bundle.visibility
         self._centres_xy = spec.cell_to_world(spec.unflatten(vis.candidate_cells))
         self._seen = np.zeros(vis.n_candidates, dtype=bool)  # candidate cells some frame so far has seen
+        # the detector's report of a frame's other objects, when contradictions are looked for and it has one
+        self._detect_others = getattr(ctx.detector, "detect_others", None) if self.cfg.other_objects_contradict else None
 
     def perceive(self, step: int, pose: int, image: str, detections: list[Detection]) -> np.ndarray | None:
         self._event, self._step = None, step
@@ -95,7 +97,7 @@ class VerifiedSearchThenDock(SearchThenDock):
                 if found.from_depth and h.id not in self._depth_read:
                     self._depth_read.add(h.id)
                     self._refined.add(h.id)
-                    h.checkable = self.cfg.other_objects_contradict and hasattr(self.ctx.detector, "detect_others")
+                    h.checkable = self._detect_others is not None
             h.support.add(pose)
             h.unseen.discard(pose)
             h.last_step = step
@@ -103,14 +105,11 @@ class VerifiedSearchThenDock(SearchThenDock):
         return backed
 
     def _other_objects(self, image: str, T: np.ndarray) -> list[tuple[Probe, object]]:
-        """The frame's boxes of other instances (the detector's `detect_others`; none without it),
-        each localised on its own as a `Probe`, with its box."""
-        detect_others = getattr(self.ctx.detector, "detect_others", None)
-        if detect_others is None:
-            return []
+        """The frame's boxes of other instances (the detector's `detect_others`), each localised on
+        its own as a `Probe`, with its box (asked only for checkable hypotheses, which need it)."""
         intrinsics = self.ctx.scene.intrinsics
         out = []
-        for det in detect_others(image, self.ctx.target_ids):
+        for det in self._detect_others(image, self.ctx.target_ids):
             one = self.new_localiser().localise(image, T, det.box)
             if one is not None:
                 out.append((Probe(one.xyz_m, T[:3, 3].copy(), bearing_ray_world(det.box, intrinsics, T), one.estimate in BEARING_ONLY), det.box))

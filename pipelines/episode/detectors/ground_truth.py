@@ -173,23 +173,29 @@ class PerBoxNoisyDetector:
         rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFFFFFFFFFF, zlib.crc32(image_name.encode())])
         return rng.random(n)
 
+    def relabelled(self, image_name: str, target_ids: frozenset[int]) -> frozenset[int]:
+        """Indices of the frame's boxes of other instances (never background) reported as the target."""
+        if not target_ids:
+            return frozenset()
+        boxes = self.scene.image(image_name).boxes
+        u = self.frame_draws(image_name)
+        return frozenset(k for k, (b, draw) in enumerate(zip(boxes, u))
+                         if b.instance_id not in target_ids and b.instance_id != BACKGROUND_ID and draw < self.fp)  # fmt: skip
+
     def detect(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
         boxes = self.scene.image(image_name).boxes
         u = self.frame_draws(image_name)
+        relabelled = self.relabelled(image_name, target_ids)
         label = min(target_ids) if target_ids else -1
         out = []
-        for b, draw in zip(boxes, u):
+        for k, (b, draw) in enumerate(zip(boxes, u)):
             if b.instance_id in target_ids:
                 if draw >= self.miss:
                     out.append(Detection(b, 1.0))
-            elif b.instance_id != BACKGROUND_ID and draw < self.fp and target_ids:
-                relabelled = Box(b.xmin, b.ymin, b.xmax, b.ymax, label, b.difficulty)
-                out.append(Detection(relabelled, 1.0, relabelled_from=b.instance_id))
+            elif k in relabelled:
+                out.append(Detection(Box(b.xmin, b.ymin, b.xmax, b.ymax, label, b.difficulty), 1.0, relabelled_from=b.instance_id))
         return best_first(out)
 
     def detect_others(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
         """The frame's boxes of other instances as themselves, those relabelled as the target left out."""
-        boxes = self.scene.image(image_name).boxes
-        u = self.frame_draws(image_name)
-        relabelled = {k for k, (b, draw) in enumerate(zip(boxes, u)) if b.instance_id not in target_ids and draw < self.fp and target_ids}
-        return others_as_themselves(boxes, target_ids, frozenset(relabelled))
+        return others_as_themselves(self.scene.image(image_name).boxes, target_ids, self.relabelled(image_name, target_ids))
