@@ -202,6 +202,11 @@ class OnlineSearchThenDock:
         self._explore_moves += int(bool(steps))
         return int(steps[0][0]) if steps else None
 
+    def _redock(self, pose: int) -> None:
+        """A docking plan from `pose` toward the current estimate, made afresh on the map known now."""
+        self._docker = self._new_docker()
+        self._docker.on_detection(self._estimate, pose)
+
     def _dock_action(self, pose: int) -> int | None:
         """The next docking move: approaching the target (`_approach`), else the plan's; None at its destination."""
         action = self._approach(pose)
@@ -287,14 +292,12 @@ class OnlineSearchThenDock:
                     return STOP if at_end else Decision(int(steps[0][0]))
                 self._goal = None
             if self._docked_version != self.map.version and self._estimate is not None:
-                self._docker = self._new_docker()
-                self._docker.on_detection(self._estimate, pose)
+                self._redock(pose)
             action = self._dock_action(pose)
             if action is None and not at_end and not self._sees_target and len(self._tried) < DESTINATION_TRIES - 1:
                 # arrived, but this frame does not show the target: the next destination on the map known now
                 self._tried.add(pose)
-                self._docker = self._new_docker()
-                self._docker.on_detection(self._estimate, pose)
+                self._redock(pose)
                 action = self._dock_action(pose)
             return STOP if action is None or at_end else Decision(action)
         if at_end:
