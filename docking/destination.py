@@ -86,9 +86,17 @@ class DestinationConfig:
     ranked by the spot). Real AVD's views of a spot are about 6 cm apart (the camera is off the
     turning axis), so there the nearer view is nearer: ranked by the mean for every position,
     POMP's SR on Home_003_2 (EAT, default success set) fell from 0.55 to 0.06."""
+    replan_closer_m: float = 0.15
+    """With a fused target point (`docking.docker.Docker.on_detection`), a new destination pick
+    replaces the plan's only when that qualifies by a worse rule or lies at least this much
+    farther from the point, metres (half of AVD's 0.3 m position lattice)."""
     view_check_radius_m: float = 2.5
     """Poses within this distance of the target point are checked against their depth frames
     (when the episode supplies a view check), metres."""
+
+
+#: The steps of the rule (module docstring), best first: `DestinationChoice.rule` names one.
+RULES = ("depth-confirmed", "in-view", "sees-and-faces", "sees", "faces", "nearest")
 
 
 @dataclass(frozen=True)
@@ -98,8 +106,9 @@ class DestinationChoice:
     Attributes:
         pose: destination pose index.
         target_column: visibility column standing for the target, -1 if none.
-        rule: which step of the module's rule chose it: ``in-view`` (sees, faces and has it in
-            the vertical field of view), ``sees-and-faces``, ``sees``, ``faces`` or ``nearest``.
+        rule: which step of the module's rule chose it (`RULES`): ``depth-confirmed`` (as
+            ``in-view``, and its depth frame shows the point), ``in-view`` (sees, faces and has it
+            in the vertical field of view), ``sees-and-faces``, ``sees``, ``faces`` or ``nearest``.
         distance_m: camera-to-target distance in x-y, metres.
         heading_error_rad: |bearing - heading|, radians.
     """

@@ -21,7 +21,7 @@ from typing import Callable
 
 import numpy as np
 
-from docking.destination import DestinationChoice, DestinationConfig, choose_destination_detailed
+from docking.destination import RULES, DestinationChoice, DestinationConfig, choose_destination_detailed
 from docking.path import MoveGraph
 from docking.view_check import SEEN, UNKNOWN
 from mapping.grid import GridSpec
@@ -131,20 +131,34 @@ class Docker:
         """True once a plan exists (the episode is docking, no longer exploring)."""
         return self.plan is not None
 
-    def on_detection(self, xyz: np.ndarray | None, pose: int, refined: bool = False) -> Plan | None:
+    def on_detection(self, xyz: np.ndarray | None, pose: int, refined: bool = False, fused: bool = False) -> Plan | None:
         """Handle a detection at `pose` localised at world `xyz` (None: localisation failed).
 
         `refined`: the point is a better kind of estimate than the plan's (a first depth reading
         after bearing-only guesses), so it re-plans (with replanning) however little it moved:
         `DestinationConfig.replan_min_shift_m` is there against the jitter of like estimates, and
         kept a destination picked from a box-height guess 0.2 m off.
+        `fused`: the point fuses every reading so far (`docking.localiser.TargetLocaliser`'s
+        ``fuse_depth``), so it has little single-view jitter to guard against, and a shift
+        threshold would keep plans it invalidates: near the target a tenth of a metre is already
+        a heading step (the best view turns from 8 to 22 degrees off the object at 0.5 m); far
+        from it, a few centimetres of height move the closest pose with the object in the
+        vertical field of view by a position (Kinect-like easy scene: a floor object's first
+        reading 10 cm low docked 2.0 m away, outside the success ring at 1.7-1.8 m). So the
+        destination is re-picked for the point, and kept unless it no longer qualifies as well
+        as the new pick (`docking.destination.RULES`) or the new pick is
+        `DestinationConfig.replan_closer_m` closer (`_keeps_destination`).
         Returns the plan in force afterwards (None if there is still none).
         """
         if xyz is None or not self.accepts_detections:
             return self.plan
         xyz = np.asarray(xyz, dtype=np.float64)
-        if self.plan is not None and not refined and np.linalg.norm(xyz - self.plan.target_xyz) < self.config.replan_min_shift_m:
-            return self.plan
+        if self.plan is not None and not refined:
+            if fused:
+                if self._keeps_destination(xyz, int(pose)):
+                    return self.plan
+            elif np.linalg.norm(xyz - self.plan.target_xyz) < self.config.replan_min_shift_m:
+                return self.plan
         return self._make_plan(xyz, int(pose))
 
     def next_action(self, pose: int) -> int | None:
@@ -174,7 +188,32 @@ class Docker:
         return action
 
     def _make_plan(self, xyz: np.ndarray, pose: int) -> Plan:
+        choice = self._choose(xyz, pose)
+        steps = self.moves.path(pose, choice.pose)
+        assert steps is not None  # the destination was chosen among reachable poses
+        self.plan = Plan(xyz, choice.pose, pose, tuple(steps), choice)
+        self.history.append(self.plan)
+        self._cursor = 0
+        return self.plan
+
+    def _keeps_destination(self, xyz: np.ndarray, pose: int) -> bool:
+        """Whether the plan's destination stands for the fused point `xyz` (see `on_detection`):
+        it is the pick, or it qualifies by as good a rule and is less than
+        `DestinationConfig.replan_closer_m` farther. Without this margin, readings a few
+        centimetres apart swapped destinations 0.05-0.1 m apart for 90 moves (a low shelf at
+        0.7 m, Kinect-like hard scene)."""
+        pick = self._choose(xyz, pose)
+        if pick.pose == self.plan.destination:
+            return True
+        held = self._choose(xyz, pose, among=self.plan.destination)
+        return RULES.index(held.rule) <= RULES.index(pick.rule) and held.distance_m - pick.distance_m < self.config.replan_closer_m
+
+    def _choose(self, xyz: np.ndarray, pose: int, among: int | None = None) -> DestinationChoice:
+        """The destination for world `xyz` among the poses reachable from `pose` (only pose `among`
+        when given, and reachable: how well it qualifies)."""
         reachable = self.moves.reachable_from(pose)
+        if among is not None:
+            reachable = reachable & (np.arange(self.pose_graph.n_poses) == among)
         confirmed = unknown = None
         if self.view_check is not None:
             # Only poses near the point are worth a look at their frames.
@@ -188,12 +227,6 @@ class Docker:
             else:
                 confirmed[near[states == SEEN]] = True
                 unknown[near[states == UNKNOWN]] = True
-        choice = choose_destination_detailed(
+        return choose_destination_detailed(
             xyz, self.pose_graph, self.visibility, self.grid_spec, self.config, admissible=reachable, confirmed=confirmed, unknown=unknown
         )
-        steps = self.moves.path(pose, choice.pose)
-        assert steps is not None  # the destination was chosen among reachable poses
-        self.plan = Plan(xyz, choice.pose, pose, tuple(steps), choice)
-        self.history.append(self.plan)
-        self._cursor = 0
-        return self.plan

@@ -18,6 +18,15 @@ For a detection box in the frame of a pose, in order:
    `localise_from_bearing`) and out of the grid's free space, within the visibility range
    (`localise_from_bearing_and_size`).
 
+With ``fuse_depth`` (a localiser that sees one object only: a target hypothesis' own), a depth
+estimate is the mean of the newest depth reading and the earlier ones within `FUSE_GATE_M` of it,
+weighted by the inverse square of each reading's range (camera centre to point): the error grows
+with the range (a pose's tilt error of a degree is 5 cm at 3 m; Kinect v2's axial noise grows
+faster still, see `mapping.synthetic.sensors`), and the height of one far reading decides
+docking's vertical field-of-view test (`docking.destination`). The gate keeps a gross miss out
+of the mean: a half-hidden object's far box whose depth lands on the furniture in front of it
+(0.8 m off, synthetic medium scene) would drag the next, right reading along.
+
 Frames: world z up, metres; ``T_world_cam`` maps camera points to the world.
 """
 
@@ -47,6 +56,9 @@ DEPTH_ESTIMATES = ("depth", "depth-sparse")
 DENSE_CORE_FRACTION = 0.3
 #: Fewest core pixels with a reading for a ``depth`` or ``depth-sparse`` estimate.
 MIN_CORE_PX = 3
+#: With ``fuse_depth``, earlier depth readings farther than this from the newest are left out of
+#: its mean, metres (three times the Kinect-like scenes' median single-reading error, 0.06-0.12 m).
+FUSE_GATE_M = 0.3
 
 
 @dataclass(frozen=True)
@@ -79,6 +91,8 @@ class TargetLocaliser:
         max_range_m: farthest plausible target, metres (the visibility cache's range).
         depth_of: image name → float (H, W) z-depth in metres (0 = missing), or None where the
             frame has no usable depth; None for a scene without depth frames.
+        fuse_depth: a depth estimate fuses every depth reading so far (module docstring); only
+            for a localiser whose detections are all of one object.
     """
 
     def __init__(
@@ -87,12 +101,15 @@ class TargetLocaliser:
         grid: LabelledGrid,
         max_range_m: float,
         depth_of: Callable[[str], np.ndarray | None] | None = None,
+        fuse_depth: bool = False,
     ) -> None:
         self.intrinsics = intrinsics
         self.grid = grid
         self.max_range_m = float(max_range_m)
         self.depth_of = depth_of
+        self.fuse_depth = bool(fuse_depth)
         self._rays: list[tuple[np.ndarray, np.ndarray]] = []
+        self._readings: list[tuple[np.ndarray, float]] = []  # depth points (world, metres) and their weights
 
     def localise(self, image: str, T_world_cam: np.ndarray, box: Any) -> Localisation | None:
         """The target behind `box` in the frame of `image` taken at `T_world_cam`; None if no step of
@@ -104,12 +121,12 @@ class TargetLocaliser:
             fraction = reading.valid_fraction
             if reading.xyz_m is not None and reading.core_valid_px >= MIN_CORE_PX:
                 name = "depth" if fraction >= DENSE_CORE_FRACTION else "depth-sparse"
-                return Localisation(reading.xyz_m, name, fraction)
+                return Localisation(self._fused(reading.xyz_m, T_world_cam), name, fraction)
             # The core has (almost) no reading: the closest of whatever the box holds (the object's
             # edges, what it stands on) still beats a guess from the box height.
             xyz = localise_from_depth(depth, box, self.intrinsics, T_world_cam)
             if xyz is not None:
-                return Localisation(xyz, "depth-sparse", fraction)
+                return Localisation(self._fused(xyz, T_world_cam), "depth-sparse", fraction)
         self._rays.append((np.asarray(T_world_cam)[:3, 3].copy(), bearing_ray_world(box, self.intrinsics, T_world_cam)))
         origins, directions = (np.array(v) for v in zip(*self._rays))
         crossing = triangulate_bearings(origins, directions, max_range_m=self.max_range_m)
@@ -117,3 +134,16 @@ class TargetLocaliser:
             return Localisation(crossing, "triangulation", fraction)
         xyz = localise_from_bearing_and_size(box, self.intrinsics, T_world_cam, self.grid, max_range_m=self.max_range_m)
         return None if xyz is None else Localisation(xyz, "box-height", fraction)
+
+    def _fused(self, xyz: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
+        """`xyz` (world, metres) read from depth in a frame taken at `T_world_cam`; with `fuse_depth`,
+        the inverse-square-range weighted mean of it and the depth readings before it within
+        `FUSE_GATE_M` of it."""
+        if not self.fuse_depth:
+            return xyz
+        xyz = np.asarray(xyz, dtype=np.float64)
+        rng = max(float(np.linalg.norm(xyz - np.asarray(T_world_cam)[:3, 3])), 0.1)
+        self._readings.append((xyz, 1.0 / rng**2))
+        points, weights = (np.array(v) for v in zip(*self._readings))
+        near = np.linalg.norm(points - xyz[None, :], axis=1) <= FUSE_GATE_M
+        return weights[near] @ points[near] / weights[near].sum()

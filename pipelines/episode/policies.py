@@ -163,10 +163,11 @@ class SearchThenDock:
         moves = ExcludingMoves(self.ctx.moves, excluded) if excluded else self.ctx.moves
         return Docker(graph, visibility, grid_spec, replan=self.replan, config=self.ctx.docking, move_graph=moves, view_check=view_check)
 
-    def new_localiser(self) -> TargetLocaliser:
-        """A target localiser with no detections yet (it keeps the bearings it is given)."""
+    def new_localiser(self, fuse_depth: bool = False) -> TargetLocaliser:
+        """A target localiser with no detections yet (it keeps the bearings it is given; with
+        `fuse_depth`, its depth readings too: for one object's detections only)."""
         b = self.ctx.bundle
-        return TargetLocaliser(self.ctx.scene.intrinsics, b.grid, b.visibility_range_m[1], self._depth_of)
+        return TargetLocaliser(self.ctx.scene.intrinsics, b.grid, b.visibility_range_m[1], self._depth_of, fuse_depth)
 
     def evidence(self) -> dict | None:
         """The false-positive handling's state at this step (None: the paper's rule has none)."""

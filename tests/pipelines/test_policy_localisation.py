@@ -38,7 +38,7 @@ def test_a_bearing_only_guess_does_not_replace_a_depth_reading(tiny_scene, tiny_
         Localisation(near + 0.05, "box-height"), Localisation(near + [1.5, 0.0, 0.0], "box-height"),  # frame 1: a far-off guess
         Localisation(near + 0.05, "depth"), Localisation(near + [0.1, 0.0, 0.0], "depth-sparse"),  # frame 2: a new reading
     ]
-    policy.new_localiser = lambda: ScriptedLocaliser(script)
+    policy.new_localiser = lambda fuse_depth=False: ScriptedLocaliser(script)
     seen = []
     for step, im in enumerate(frames):
         box = next(b for b in im.boxes if b.instance_id == target_id)
