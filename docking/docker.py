@@ -4,7 +4,11 @@ Behaviour (issue 5):
 
 - ``replan=True`` (``pomp``): every detection on the way re-localises (the caller passes the new
   point); when the new point moved by `DestinationConfig.replan_min_shift_m` or more, the
-  destination is re-picked and the path re-planned from the current pose.
+  destination is re-picked and the path re-planned from the current pose. A *fused* point (every
+  depth reading of one object so far, `docking.localiser.TargetLocaliser`'s ``fuse_depth``: the
+  false-positive handling's hypotheses) re-picks the destination at every reading instead, and
+  keeps the plan's unless that no longer qualifies as well or the pick is
+  `DestinationConfig.replan_closer_m` closer (`Docker.on_detection`).
 - ``replan=False`` (``partial-pomp``): the first detection fixes the destination and the plan;
   later detections are ignored.
 - A step without a detection (or whose localisation failed, ``xyz=None``) keeps the current plan.

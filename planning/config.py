@@ -197,6 +197,16 @@ class VerificationConfig:
     guess: on Home_001_2's metadata, neighbours on a shelf contradicted true hypotheses and SR at
     40 % false positives fell from 0.45 to 0.41); elsewhere the `unseen_per_view` rule. False:
     contradictions are not looked for (detectors without `detect_others` give none either)."""
+    fuse_depth: bool = True
+    """A hypothesis' estimate fuses its depth readings (range-weighted, a gross miss gated out:
+    `docking.localiser.TargetLocaliser`'s ``fuse_depth``), and docking re-picks its destination at
+    every reading, keeping the plan's unless the pick qualifies better or is much closer
+    (`docking.docker.Docker.on_detection`). One far reading's height is 3-5 cm off (pose tilt,
+    Kinect noise), which moves a floor object's closest in-view pose by a position; its x-y 0.1 m
+    off is a heading step near the target. On the synthetic presets (every AVDB start, ideal /
+    Kinect-like sensors) POMP's SR goes from 1.00 / 0.93 (easy), 0.93 / 0.94 (medium), 0.95 / 0.97
+    (hard) to 0.98 / 0.98, 0.90 / 0.95, 1.00 / 1.00. False: each hypothesis keeps its latest
+    reading, re-planned when it moved `docking.replan_min_shift_m`."""
 
     def __post_init__(self) -> None:
         for name in ("agree_radius_m", "bearing_agree_radius_m", "unseen_per_view", "lone_unseen_per_view"):

@@ -91,7 +91,7 @@ class VerifiedSearchThenDock(SearchThenDock):
             backed.add(h.id)
             if pose in h.support:
                 continue  # a frame seen again adds nothing (AVD's frames are fixed): no re-localisation
-            found = self._localisers.setdefault(h.id, self.new_localiser(fuse_depth=True)).localise(image, T, box)
+            found = self._localisers.setdefault(h.id, self.new_localiser(fuse_depth=self.cfg.fuse_depth)).localise(image, T, box)
             if found is not None and (found.from_depth or h.id not in self._depth_read):
                 h.xyz_m = found.xyz_m
                 if found.from_depth and h.id not in self._depth_read:
@@ -151,7 +151,8 @@ class VerifiedSearchThenDock(SearchThenDock):
             self._committed, self._docker = best, self.new_docker(frozenset(best.tried))
         elif best.id not in self._fresh or not self._docker.accepts_detections:
             return None
-        self._docker.on_detection(best.xyz_m, pose, refined=best.id in self._refined, fused=best.id in self._depth_read)
+        fused = self.cfg.fuse_depth and best.id in self._depth_read
+        self._docker.on_detection(best.xyz_m, pose, refined=best.id in self._refined, fused=fused)
         return best.xyz_m
 
     def decide(self, pose: int, at_end: bool) -> Decision:
