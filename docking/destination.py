@@ -90,6 +90,11 @@ class DestinationConfig:
     """With a fused target point (`docking.docker.Docker.on_detection`), a new destination pick
     replaces the plan's only when that qualifies by a worse rule or lies at least this much
     farther from the point, metres (half of AVD's 0.3 m position lattice)."""
+    keep_vertical_slack_rad: float = math.radians(1.0)
+    """With a fused target point, the plan's destination is held to a vertical field-of-view test
+    this much wider than a new pick's, radians: a floor object's success-set views show it on
+    their bottom rows, and a point 2 cm nearer or lower drops them by a fraction of a degree
+    (1 degree is 3 cm of height at 1.7 m; 2 degrees moved the synthetic presets' SR by one episode at most)."""
     view_check_radius_m: float = 2.5
     """Poses within this distance of the target point are checked against their depth frames
     (when the episode supplies a view check), metres."""

@@ -20,7 +20,7 @@ Destinations are restricted to poses reachable from the current pose, so a plan 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -150,8 +150,8 @@ class Docker:
         vertical field of view by a position (Kinect-like easy scene: a floor object's first
         reading 10 cm low docked 2.0 m away, outside the success ring at 1.7-1.8 m). So the
         destination is re-picked for the point, and kept unless it no longer qualifies as well
-        as the new pick (`docking.destination.RULES`) or the new pick is
-        `DestinationConfig.replan_closer_m` closer (`_keeps_destination`).
+        as the new pick (`docking.destination.RULES`; its vertical test a little wider) or the
+        new pick is `DestinationConfig.replan_closer_m` closer (`_keeps_destination`).
         Returns the plan in force afterwards (None if there is still none).
         """
         if xyz is None or not self.accepts_detections:
@@ -202,19 +202,24 @@ class Docker:
 
     def _keeps_destination(self, xyz: np.ndarray, pose: int) -> bool:
         """Whether the plan's destination stands for the fused point `xyz` (see `on_detection`):
-        it is the pick, or it qualifies by as good a rule and is less than
-        `DestinationConfig.replan_closer_m` farther. Without this margin, readings a few
+        it is the pick, or it qualifies by as good a rule, with the vertical field-of-view test
+        `DestinationConfig.keep_vertical_slack_rad` wider, and is less than
+        `DestinationConfig.replan_closer_m` farther. Without the margin, readings a few
         centimetres apart swapped destinations 0.05-0.1 m apart for 90 moves (a low shelf at
-        0.7 m, Kinect-like hard scene)."""
+        0.7 m, Kinect-like hard scene); without the slack, a floor object's point 2 cm nearer
+        dropped a success-set view whose image shows it on its bottom rows for one farther out
+        (ideal easy scene)."""
         pick = self._choose(xyz, pose)
         if pick.pose == self.plan.destination:
             return True
-        held = self._choose(xyz, pose, among=self.plan.destination)
+        wider = replace(self.config, vertical_margin_rad=self.config.vertical_margin_rad - self.config.keep_vertical_slack_rad)
+        held = self._choose(xyz, pose, among=self.plan.destination, config=wider)
         return RULES.index(held.rule) <= RULES.index(pick.rule) and held.distance_m - pick.distance_m < self.config.replan_closer_m
 
-    def _choose(self, xyz: np.ndarray, pose: int, among: int | None = None) -> DestinationChoice:
+    def _choose(self, xyz: np.ndarray, pose: int, among: int | None = None, config: DestinationConfig | None = None) -> DestinationChoice:
         """The destination for world `xyz` among the poses reachable from `pose` (only pose `among`
-        when given, and reachable: how well it qualifies)."""
+        when given, and reachable: how well it qualifies), by this docker's rule (`config`'s when
+        given)."""
         reachable = self.moves.reachable_from(pose)
         if among is not None:
             reachable = reachable & (np.arange(self.pose_graph.n_poses) == among)
@@ -232,5 +237,5 @@ class Docker:
                 confirmed[near[states == SEEN]] = True
                 unknown[near[states == UNKNOWN]] = True
         return choose_destination_detailed(
-            xyz, self.pose_graph, self.visibility, self.grid_spec, self.config, admissible=reachable, confirmed=confirmed, unknown=unknown
+            xyz, self.pose_graph, self.visibility, self.grid_spec, config or self.config, admissible=reachable, confirmed=confirmed, unknown=unknown
         )

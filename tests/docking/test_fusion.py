@@ -55,10 +55,11 @@ def test_a_reading_beyond_the_gate_is_not_averaged_with_the_others() -> None:
 
 
 # Poses facing +x at x = 0.25 / 0.75 / 1.25 (0 / 4 / 8) see the target cell; cameras 1 m up. A
-# target point 5 cm below the floor line needs 2.08 m for the vertical field of view (26.8 deg
-# half-angle): pose 4 (2.5 m); 5 cm above, 1.88 m: pose 8 (2.0 m).
+# target point 10 cm below the floor line needs 2.18 m for the vertical field of view (26.8 deg
+# half-angle): pose 4 (2.5 m); 5 cm above, 1.88 m: pose 8 (2.0 m), where 3 cm below it lies 0.45
+# deg outside the field of view (inside the held destination's slack).
 VIS = _visibility({TARGET_CELL: [0, 4, 8], OTHER_CELL: [5]})
-LOW, HIGH = np.array([3.25, 0.25, -0.05]), np.array([3.25, 0.25, 0.05])
+LOW, HIGH, EDGE = np.array([3.25, 0.25, -0.1]), np.array([3.25, 0.25, 0.05]), np.array([3.25, 0.25, -0.03])
 
 
 @pytest.mark.parametrize("fused, expected", [(False, [4]), (True, [4, 8])])
@@ -72,8 +73,17 @@ def test_a_fused_point_moves_the_destination_a_shift_threshold_would_keep(fused:
 def test_a_destination_that_no_longer_has_the_point_in_view_gives_way_even_to_a_farther_one() -> None:
     d = Docker(G, VIS, SPEC, replan=True, config=DestinationConfig(replan_closer_m=10.0))
     d.on_detection(HIGH, 0, fused=True)
-    d.on_detection(LOW, 0, fused=True)  # pose 8 now sees it below its image: "sees-and-faces" only
+    d.on_detection(LOW, 0, fused=True)  # pose 8 now sees it 2 deg below its image: "sees-and-faces" only
     assert [p.destination for p in d.history] == [8, 4]
+
+
+@pytest.mark.parametrize("slack_deg, expected", [(1.0, [8]), (0.0, [8, 4])])
+def test_the_held_destination_has_a_slightly_wider_vertical_field_of_view(slack_deg: float, expected: list[int]) -> None:
+    config = DestinationConfig(keep_vertical_slack_rad=np.radians(slack_deg))
+    d = Docker(G, VIS, SPEC, replan=True, config=config)
+    d.on_detection(HIGH, 0, fused=True)
+    d.on_detection(EDGE, 0, fused=True)  # 0.45 deg below pose 8's image: a new pick would be pose 4
+    assert [p.destination for p in d.history] == expected
 
 
 def test_a_destination_that_still_qualifies_stays_unless_the_pick_is_much_closer() -> None:
