@@ -205,7 +205,7 @@ class VerificationConfig:
     Kinect noise), which moves a floor object's closest in-view pose by a position; its x-y 0.1 m
     off is a heading step near the target. On the synthetic presets (every AVDB start, ideal /
     Kinect-like sensors) POMP's SR goes from 1.00 / 0.93 (easy), 0.93 / 0.94 (medium), 0.95 / 0.97
-    (hard) to 0.98 / 0.98, 0.90 / 0.95, 1.00 / 1.00. False: each hypothesis keeps its latest
+    (hard) to 1.00 / 0.98, 0.91 / 0.94, 1.00 / 1.00. False: each hypothesis keeps its latest
     reading, re-planned when it moved `docking.replan_min_shift_m`."""
 
     def __post_init__(self) -> None:
