@@ -158,6 +158,25 @@ def camera_heights_m(pose_graph: PoseGraph, config: DestinationConfig) -> np.nda
     return np.full(len(z), float(np.median(z))) if config.camera_plane_height and len(z) else z
 
 
+def view_geometry(point: np.ndarray, pose_graph: PoseGraph, config: DestinationConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """How every pose views a world target `point` ((2,) x-y or (3,) x-y-z, metres): float64 (N,)
+    camera-to-target x-y distance (metres) and |bearing - heading| (radians), and bool (N,)
+    *facing* (heading error at most `DestinationConfig.max_heading_error_rad`) and *in vertical
+    view* (the module's vertical test; all True for a 2-D point or without the test)."""
+    point = np.asarray(point, dtype=np.float64).reshape(-1)
+    delta = point[None, :2] - pose_graph.position_xy_m
+    dist = np.hypot(delta[:, 0], delta[:, 1])
+    bearing = np.arctan2(delta[:, 1], delta[:, 0])
+    err = np.abs(np.angle(np.exp(1j * (bearing - pose_graph.heading_rad))))
+    facing = err <= config.max_heading_error_rad
+    if point.shape[0] >= 3 and config.vertical_fov_rad > 0:
+        elevation = np.arctan2(point[2] - camera_heights_m(pose_graph, config), dist)
+        in_view_v = np.abs(elevation) <= config.vertical_fov_rad / 2.0 - config.vertical_margin_rad
+    else:
+        in_view_v = np.ones(pose_graph.n_poses, dtype=bool)
+    return dist, err, facing, in_view_v
+
+
 def choose_destination_detailed(
     target_xy: np.ndarray,
     pose_graph: PoseGraph,
@@ -190,19 +209,10 @@ def choose_destination_detailed(
     ok = np.ones(n, dtype=bool) if admissible is None else np.asarray(admissible, dtype=bool).copy()
     if ok.shape != (n,):
         raise ValueError(f"admissible must be bool ({n},), got shape {ok.shape}")
-    delta = xy[None, :] - pose_graph.position_xy_m
-    dist = np.hypot(delta[:, 0], delta[:, 1])
-    bearing = np.arctan2(delta[:, 1], delta[:, 0])
-    err = np.abs(np.angle(np.exp(1j * (bearing - pose_graph.heading_rad))))
+    dist, err, facing, in_view_v = view_geometry(point, pose_graph, config)
     ok &= dist >= config.min_distance_m
     if not ok.any():
         raise ValueError("no admissible pose for the docking destination")
-    facing = err <= config.max_heading_error_rad
-    if point.shape[0] >= 3 and config.vertical_fov_rad > 0:
-        elevation = np.arctan2(point[2] - camera_heights_m(pose_graph, config), dist)
-        in_view_v = np.abs(elevation) <= config.vertical_fov_rad / 2.0 - config.vertical_margin_rad
-    else:
-        in_view_v = np.ones(n, dtype=bool)
     col = target_column(xy, visibility, grid_spec, config.snap_radius_m)
     seeing = np.zeros(n, dtype=bool)
     seeing[poses_seeing_column(visibility, col)] = True

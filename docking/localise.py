@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from docking.occluder import object_layer_rank
 from mapping.grid import Label, LabelledGrid
 from mapping.intrinsics import CameraIntrinsics
 
@@ -137,6 +138,7 @@ def localise_in_box_core(
     percentile: float = DEFAULT_PERCENTILE,
     depth_range_m: tuple[float, float] = (0.1, 10.0),
     core_margin: float = CORE_MARGIN,
+    occluder_layer_m: float | None = None,
 ) -> DepthReading:
     """`localise_from_depth` over the box's core (the box shrunk by `core_margin` of its width and
     height on each side), with the count of core pixels that had a reading.
@@ -147,12 +149,16 @@ def localise_in_box_core(
     and fall back when none is left. A 3-D centre estimate (the seen surface pushed back by half
     the object's apparent width) was tried and dropped: docking's destination rule expects the
     nearest surface point, and on the tiny synthetic scene it sent docking past the success set.
+
+    `occluder_layer_m` (metres; None: off): furniture whose edge cuts into the core still holds
+    the closest reading; with a value, the point moves past nearer depth layers of that thickness
+    holding too few of the core's readings to be the object (`docking.occluder`).
     """
     _check_percentile(percentile)
     core = _core_box(box, core_margin)
     n_core = _window_px(np.asarray(depth_m).shape, core, intrinsics)
     pts = backproject_box(depth_m, core, intrinsics, depth_range_m)
-    xyz = _ranked_point_world(pts, T_world_cam, percentile) if pts.shape[0] else None
+    xyz = _ranked_point_world(pts, T_world_cam, percentile, occluder_layer_m) if pts.shape[0] else None
     return DepthReading(xyz, n_core, int(pts.shape[0]))
 
 
@@ -189,13 +195,17 @@ def _check_percentile(percentile: float) -> None:
         raise ValueError(f"percentile must lie in [0, 100], got {percentile}")
 
 
-def _ranked_point_world(pts: np.ndarray, T_world_cam: np.ndarray, percentile: float) -> np.ndarray:
+def _ranked_point_world(pts: np.ndarray, T_world_cam: np.ndarray, percentile: float, occluder_layer_m: float | None = None) -> np.ndarray:
     """World float64 (3,) point of the camera-frame `pts` (M >= 1, 3) at `percentile` of their
-    ranges from the camera (0 = the closest); the callers check `percentile`."""
+    ranges from the camera (0 = the closest); the callers check `percentile`; with
+    `occluder_layer_m`, past an occluder's layer (`docking.occluder.object_layer_rank`)."""
     rng = np.linalg.norm(pts, axis=1)
     k = int(math.floor(percentile / 100.0 * (pts.shape[0] - 1)))
     # Stable order (range, then pixel order) so equal ranges give a reproducible point.
-    idx = np.argsort(rng, kind="stable")[k]
+    order = np.argsort(rng, kind="stable")
+    if occluder_layer_m is not None:
+        k = object_layer_rank(rng[order], k, occluder_layer_m)
+    idx = order[k]
     T = np.asarray(T_world_cam, dtype=np.float64)
     return T[:3, :3] @ pts[idx] + T[:3, 3]
 

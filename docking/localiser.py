@@ -79,6 +79,9 @@ class TargetLocaliser:
         max_range_m: farthest plausible target, metres (the visibility cache's range).
         depth_of: image name → float (H, W) z-depth in metres (0 = missing), or None where the
             frame has no usable depth; None for a scene without depth frames.
+        occluder_layer_m: None (the paper's closest point), or the depth-layer thickness of
+            `localise_in_box_core`'s occluder rule, metres: a nearer layer holding under half the
+            core's readings is an occluder's edge, not the object.
     """
 
     def __init__(
@@ -87,11 +90,13 @@ class TargetLocaliser:
         grid: LabelledGrid,
         max_range_m: float,
         depth_of: Callable[[str], np.ndarray | None] | None = None,
+        occluder_layer_m: float | None = None,
     ) -> None:
         self.intrinsics = intrinsics
         self.grid = grid
         self.max_range_m = float(max_range_m)
         self.depth_of = depth_of
+        self.occluder_layer_m = occluder_layer_m
         self._rays: list[tuple[np.ndarray, np.ndarray]] = []
 
     def localise(self, image: str, T_world_cam: np.ndarray, box: Any) -> Localisation | None:
@@ -100,7 +105,7 @@ class TargetLocaliser:
         depth = self.depth_of(image) if self.depth_of is not None else None
         fraction = 0.0
         if depth is not None:
-            reading = localise_in_box_core(depth, box, self.intrinsics, T_world_cam)
+            reading = localise_in_box_core(depth, box, self.intrinsics, T_world_cam, occluder_layer_m=self.occluder_layer_m)
             fraction = reading.valid_fraction
             if reading.xyz_m is not None and reading.core_valid_px >= MIN_CORE_PX:
                 name = "depth" if fraction >= DENSE_CORE_FRACTION else "depth-sparse"

@@ -10,6 +10,14 @@ remade whenever the map has grown since it was made. A frame seen again is not l
 (AVD's frames are fixed; re-reading two views of one object made docking oscillate between their
 box-height guesses). A destination whose own frame does not show the target was judged on a map
 that did not yet know the better views: the next one is tried, up to `DESTINATION_TRIES` in all.
+Once a destination chosen on a depth estimate shows the target, a new plan (a new estimate, a grown
+map) is taken only if it is worth its moves (`OnlineSearchThenDock._redock_if_worth`).
+
+The localiser reads a box's depth with `docking.localise.localise_in_box_core`'s occluder rule
+(`OCCLUDER_LAYER_M`): a nearer depth layer holding under half the box core's readings is taken for
+an occluder's edge, not the object. With the full map, docking's view check reads every pose's depth
+frame and sees that such a point is furniture; online the agent has only its own frames, and a floor
+object half hidden under an armchair was localised on the seat, 0.7 m off, and docked at its view.
 
 A target detected from afar usually has no good destination among the known poses yet, so docking
 first *explores toward it* (`OnlineSearchThenDock._approach`): until the destination is within
@@ -28,7 +36,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from docking.destination import camera_heights_m
+from docking.destination import camera_heights_m, view_geometry
 from docking.docker import Docker
 from docking.frontier import blocked_move_cells, frontier_cost, geodesic_from_target
 from docking.localiser import TargetLocaliser
@@ -62,6 +70,11 @@ EXPLORE_MOVE_COST_M = 0.3
 EXPLORE_BUDGET_MOVES = 60
 #: The forward-move length assumed before the robot has made or seen one, metres (AVD's lattice).
 DEFAULT_STEP_M = 0.3
+#: Depth-layer thickness of the localiser's occluder rule (`docking.localise.localise_in_box_core`), metres: an
+#: object's own readings in its box core lie within this of its nearest one (AVD's objects are 0.05-0.3 m across,
+#: the core is the box's middle half), and the furniture it hides behind stands farther in front (the medium
+#: preset's armchair seat: 0.6 m).
+OCCLUDER_LAYER_M = 0.15
 #: Docking destinations tried in one episode, at most: one whose own frame does not show the target
 #: (judged on a map that did not yet know the better views) gives way to the next, count.
 DESTINATION_TRIES = 3
@@ -89,7 +102,8 @@ class OnlineSearchThenDock:
                              footprint_radius_m=float(b.config.get("slice", {}).get("footprint_radius_m", 0.15)))  # fmt: skip
         det = ctx.planner.detector
         self.growing = GrowingBelief(b.grid.spec.n_cells, det.miss_probability, det.false_positive_probability)
-        self.localiser = TargetLocaliser(ctx.scene.intrinsics, self.map.grid, b.visibility_range_m[1], ctx.depth_loader())
+        self.localiser = TargetLocaliser(ctx.scene.intrinsics, self.map.grid, b.visibility_range_m[1], ctx.depth_loader(),
+                                         occluder_layer_m=OCCLUDER_LAYER_M)  # fmt: skip
         self._docker: Docker | None = None
         self._docked_version = -1
         self._estimate: np.ndarray | None = None
@@ -207,6 +221,35 @@ class OnlineSearchThenDock:
         self._docker = self._new_docker()
         self._docker.on_detection(self._estimate, pose)
 
+    def _arrived(self, pose: int) -> bool:
+        """Whether docking has reached a view of the target at `pose`: it is the plan's
+        destination, its frame shows the target, the estimate comes from depth, and `pose` still
+        faces it with it in the vertical field of view (`docking.destination.view_geometry`).
+        An estimate from bearings alone does not count: a box-height guess is tens of per cent
+        off, each new view refines it, and stopping at the first destination that showed the
+        target lost episodes on the real scenes (EAT, Home_003_2: SR 0.61 to 0.57)."""
+        plan = None if self._docker is None else self._docker.plan
+        if plan is None or pose != plan.destination or not self._sees_target or self._estimate is None or not self._estimate_from_depth:
+            return False
+        _, _, facing, in_view = view_geometry(self._estimate, self.ctx.bundle.pose_graph, self.ctx.docking)
+        return bool(facing[pose] and in_view[pose])
+
+    def _redock_if_worth(self, pose: int) -> None:
+        """`_redock` from a destination that shows the target (`_arrived`), kept only when its
+        destination is worth the moves: another view of the same spot (turning to face the target
+        better), or nearer the estimate than `pose` by `APPROACH_GAIN_M` plus `NEAR_GAIN_PER_MOVE_M`
+        per move of its path (`_approach`'s price of a nearer view); else the plan in force stays. The destination rule ranks views by distance alone, and on a map that
+        keeps growing it sent the agent from a view of the target to a pose 20 moves away that
+        looked 0.05 m nearer (medium preset), while a nearer view one move on is still taken."""
+        old = self._docker
+        self._redock(pose)
+        plan = self._docker.plan
+        g = self.ctx.bundle.pose_graph
+        dist = np.hypot(*(g.position_xy_m[[pose, plan.destination]] - self._estimate[None, :2]).T)
+        turn = g.position_id[pose] == g.position_id[plan.destination]  # a better-facing view of this spot
+        if not (turn or dist[1] < dist[0] - APPROACH_GAIN_M - NEAR_GAIN_PER_MOVE_M * len(plan.steps)):
+            self._docker = old
+
     def _dock_action(self, pose: int) -> int | None:
         """The next docking move: approaching the target (`_approach`), else the plan's; None at its destination."""
         action = self._approach(pose)
@@ -276,6 +319,9 @@ class OnlineSearchThenDock:
         if found is None:
             return None
         self._estimate, self._estimate_from_depth = found.xyz_m, found.from_depth
+        if self._arrived(pose):
+            self._redock_if_worth(pose)
+            return found.xyz_m
         if self._docker is None or self._docked_version != self.map.version:
             self._docker = self._new_docker()  # the map grew: plan on what is known now
         self._docker.on_detection(found.xyz_m, pose)
@@ -292,7 +338,7 @@ class OnlineSearchThenDock:
                     return STOP if at_end else Decision(int(steps[0][0]))
                 self._goal = None
             if self._docked_version != self.map.version and self._estimate is not None:
-                self._redock(pose)
+                self._redock_if_worth(pose) if self._arrived(pose) else self._redock(pose)
             action = self._dock_action(pose)
             if action is None and not at_end and not self._sees_target and len(self._tried) < DESTINATION_TRIES - 1:
                 # arrived, but this frame does not show the target: the next destination on the map known now

@@ -12,6 +12,7 @@ import pytest
 
 from docking.localise import localise_from_depth, localise_in_box_core
 from docking.localiser import DENSE_CORE_FRACTION, ESTIMATES, TargetLocaliser
+from docking.occluder import object_layer_rank
 from mapping.grid import GridSpec, Label, LabelledGrid
 from mapping.intrinsics import CameraIntrinsics
 from tests.docking.graphs import T_world_cam
@@ -97,3 +98,45 @@ def test_frames_without_depth_and_the_estimate_names() -> None:
     _, box = _scene()
     loc = TargetLocaliser(K, _grid(), 4.0, lambda name: None).localise("a.jpg", T, box)
     assert loc.estimate == "box-height" and loc.depth_valid_fraction == 0.0
+
+
+def _half_hidden(share: float) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """The object's scene with an occluder (an armchair's seat) at 1.2 m cutting diagonally into the
+    lower-right corner of its box (its edge runs into the core), hiding about `share` of the box."""
+    depth, (c0, r0, c1, r1) = _scene()
+    rows, cols = np.mgrid[0 : K.height, 0 : K.width]
+    # the seat's edge: a line of slope -1 through the box, placed so it hides `share` of the box
+    w = c1 - c0 + 1
+    edge = (rows - r0) + (cols - c0) >= 2 * w * (1.0 - math.sqrt(share))
+    depth[edge & (rows >= r0) & (cols >= c0)] = 1.2
+    return depth, (c0, r0, c1, r1)
+
+
+def test_an_occluder_cutting_into_the_core_is_skipped_with_the_layer_rule() -> None:
+    """The paper's closest point (and the core's) is the seat when its edge reaches into the core;
+    with `occluder_layer_m` the seat's thin nearer layer is passed over and the face is returned."""
+    depth, box = _half_hidden(0.2)
+    plain = localise_in_box_core(depth, box, K, T)
+    assert plain.xyz_m[0] == pytest.approx(1.2, abs=0.01)  # the seat
+    layered = localise_in_box_core(depth, box, K, T, occluder_layer_m=0.15)
+    assert layered.xyz_m[0] == pytest.approx(1.5, abs=0.01) and abs(layered.xyz_m[1]) < 0.1
+    assert (layered.core_px, layered.core_valid_px) == (plain.core_px, plain.core_valid_px)
+    loc = TargetLocaliser(K, _grid(), 4.0, lambda name: depth, occluder_layer_m=0.15).localise("a.jpg", T, box)
+    assert loc.estimate == "depth" and loc.xyz_m[0] == pytest.approx(1.5, abs=0.01)
+
+
+def test_the_layer_rule_keeps_the_closest_point_when_the_near_layer_is_the_object() -> None:
+    """No occluder, or one that covers most of the core (then nothing tells it from the object):
+    the point is exactly the plain rule's."""
+    for depth, box in (_scene(), _scene(hole_fraction=0.5), _half_hidden(0.9)):
+        plain = localise_in_box_core(depth, box, K, T).xyz_m
+        np.testing.assert_array_equal(localise_in_box_core(depth, box, K, T, occluder_layer_m=0.15).xyz_m, plain)
+
+
+def testobject_layer_rank() -> None:
+    """The first rank from k whose layer [r, r + layer] holds at least half the readings; k if none."""
+    rng = np.array([1.20, 1.21, 1.90, 1.91, 1.92, 1.93, 2.10])
+    assert object_layer_rank(rng, 0, 0.15) == 2  # 2 seat readings, then 4 of 7 on the object
+    assert object_layer_rank(rng, 0, 1.0) == 0  # a thick layer holds them all
+    assert object_layer_rank(np.array([1.0, 2.0, 3.0]), 0, 0.15) == 0  # no layer stands out
+    assert object_layer_rank(np.array([1.0, 1.1, 1.9]), 1, 0.15) == 1  # the percentile's rank kept

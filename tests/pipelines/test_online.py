@@ -182,3 +182,53 @@ def test_a_destination_that_does_not_show_the_target_gives_way(tiny_scene, tiny_
         assert pol.docker.destination not in pol._tried
     assert decision.action is None
     assert len(pol._tried) == online.DESTINATION_TRIES - 1 and set(pol._tried) <= set(reached)
+
+
+def _docked(ctx):
+    """(the policy after the first detection, told that its frame shows the target; the plan's
+    destination): the policy as it stands on a destination that shows the target."""
+    pol = OnlineSearchThenDock(ctx)
+    pose, image, dets = _first_detection(ctx)
+    pol.perceive(1, pose, image, dets)
+    dest = pol.docker.destination
+    pol._sees_target = True  # the destination's frame shows the target
+    return pol, dest
+
+
+class _StubDocker:
+    def __init__(self, destination, n_steps):
+        from types import SimpleNamespace
+
+        self.plan = SimpleNamespace(destination=destination, steps=((0, destination),) * n_steps)
+
+
+def test_a_new_plan_from_a_view_of_the_target_must_be_worth_its_moves(tiny_scene, tiny_bundle, monkeypatch):
+    """At a destination that shows the target, the estimate from depth (`_arrived`), a re-plan is
+    kept only for another view of the same spot or a destination nearer by `APPROACH_GAIN_M` +
+    `NEAR_GAIN_PER_MOVE_M` a move."""
+    from pipelines.episode import online
+
+    ctx = EpisodeContext.load(_spec(tiny_scene, tiny_bundle))
+    pol, dest = _docked(ctx)
+    g = ctx.bundle.pose_graph
+    assert pol._arrived(dest) and not pol._arrived(0 if dest else 1)  # only the destination is arrived at
+    pol._estimate_from_depth = False
+    assert not pol._arrived(dest)  # a box-height guess keeps re-planning
+    pol._estimate_from_depth = True
+    # an estimate 2 m ahead of the destination, on its optical axis (so it still faces it)
+    h = g.heading_rad[dest]
+    pol._estimate = np.r_[g.position_xy_m[dest] + 2.0 * np.array([np.cos(h), np.sin(h)]), pol._estimate[2]]
+    dist = np.hypot(*(g.position_xy_m - pol._estimate[None, :2]).T)
+    other = np.flatnonzero((g.position_id != g.position_id[dest]) & (dist < 1.85) & (dist > 0.8))
+    assert other.size
+    far = int(other[0])
+    same_spot = int(np.flatnonzero((g.position_id == g.position_id[dest]) & (np.arange(g.n_poses) != dest))[0])
+    old = pol._docker
+    for new, n_steps, kept in ((far, 40, False), (far, 1, True), (same_spot, 3, True)):
+        stub = _StubDocker(new, n_steps)
+        monkeypatch.setattr(pol, "_redock", lambda pose, stub=stub: setattr(pol, "_docker", stub))
+        pol._docker = old
+        pol._redock_if_worth(dest)
+        assert (pol._docker is stub) == kept, (new, n_steps)
+    # the price of the 40 moves is what rejects the far destination
+    assert dist[dest] - dist[far] < online.APPROACH_GAIN_M + 40 * online.NEAR_GAIN_PER_MOVE_M
