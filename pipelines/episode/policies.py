@@ -167,7 +167,7 @@ class SearchThenDock:
         """A target localiser with no detections yet (it keeps the bearings it is given; with
         `fuse_depth`, its depth readings too: for one object's detections only)."""
         b = self.ctx.bundle
-        return TargetLocaliser(self.ctx.scene.intrinsics, b.grid, b.visibility_range_m[1], self._depth_of, fuse_depth)
+        return TargetLocaliser(self.ctx.scene.intrinsics, b.grid, b.visibility_range_m[1], self._depth_of, fuse_depth=fuse_depth)
 
     def evidence(self) -> dict | None:
         """The false-positive handling's state at this step (None: the paper's rule has none)."""
