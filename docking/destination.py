@@ -99,6 +99,15 @@ class DestinationConfig:
     """Poses within this distance of the target point are checked against their depth frames
     (when the episode supplies a view check), metres."""
 
+    def __post_init__(self) -> None:
+        for name in ("max_heading_error_rad", "snap_radius_m", "min_distance_m", "vertical_fov_rad", "replan_min_shift_m",
+                     "same_spot_m", "replan_closer_m", "keep_vertical_slack_rad", "view_check_radius_m"):  # fmt: skip
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"docking.{name} must be finite and >= 0, got {v}")
+        if not math.isfinite(self.vertical_margin_rad):
+            raise ValueError(f"docking.vertical_margin_rad must be finite, got {self.vertical_margin_rad}")
+
 
 #: The steps of the rule (module docstring), best first: `DestinationChoice.rule` names one.
 RULES = ("depth-confirmed", "in-view", "sees-and-faces", "sees", "faces", "nearest")

@@ -212,6 +212,8 @@ class Docker:
         pick = self._choose(xyz, pose)
         if pick.pose == self.plan.destination:
             return True
+        if not self.moves.reachable_from(pose)[self.plan.destination]:
+            return False
         wider = replace(self.config, vertical_margin_rad=self.config.vertical_margin_rad - self.config.keep_vertical_slack_rad)
         held = self._choose(xyz, pose, among=self.plan.destination, config=wider)
         return RULES.index(held.rule) <= RULES.index(pick.rule) and held.distance_m - pick.distance_m < self.config.replan_closer_m

@@ -91,3 +91,9 @@ def test_a_destination_that_still_qualifies_stays_unless_the_pick_is_much_closer
     d.on_detection(LOW, 0, fused=True)
     d.on_detection(HIGH, 0, fused=True)  # pose 8 is 0.5 m closer: less than the margin
     assert [p.destination for p in d.history] == [4]
+
+
+@pytest.mark.parametrize("key, value", [("replan_closer_m", -0.1), ("keep_vertical_slack_rad", float("nan")), ("vertical_margin_rad", float("inf"))])
+def test_absurd_docking_settings_are_refused(key: str, value: float) -> None:
+    with pytest.raises(ValueError, match=f"docking.{key}"):
+        DestinationConfig(**{key: value})
