@@ -133,15 +133,17 @@ class VerificationConfig:
     *support* is the number of distinct poses whose detections agree with it, its *unseen* count
     the distinct poses that should have shown it (the visibility cache sees its cell, it projects
     inside the middle of the image, in range) but did not. It is *live* while ``unseen <
-    unseen_per_view * support`` (`lone_unseen_per_view` while it is the only hypothesis), and
-    *confirmed* when live with ``support >= confirm_views``. The agent docks toward the best live
-    hypothesis (confirmed first, then most support, then most recently seen) and replans as its
-    estimate improves; if it stops being live, the search resumes. At the destination the agent
-    stops if the hypothesis is confirmed; otherwise the hypothesis waits for one more agreeing
-    view before docking may head for it again, and if the frame did not show it, its detections
-    are retracted from the planner's belief and its cells lowered by `lower_factor`; the search
-    resumes within the move budget. Near the end of the budget, a last guess: see
-    `last_guess_margin_moves`.
+    unseen_per_view * support`` (`lone_unseen_per_view` while it is the only hypothesis,
+    `triangulated_unseen_per_view` once its support spans two positions), and *confirmed* when
+    live with ``support >= confirm_views``. The agent docks toward the best live hypothesis
+    (confirmed first, then most support, then most recently seen) and replans as its estimate
+    improves; if it stops being live, the search resumes (docking toward the only hypothesis goes
+    on to its destination: `lone_docks_to_destination`). At the destination the agent stops if the
+    hypothesis is confirmed and in view (or `stop_views`, `lone_stop_positions`); otherwise the
+    hypothesis waits for one more agreeing view before docking may head for it again, and if the
+    frame did not show it, its detections are retracted from the planner's belief and its cells
+    lowered by `lower_factor`; the search resumes within the move budget. Near the end of the
+    budget, a last guess: see `last_guess_margin_moves`.
     """
 
     enabled: bool = True
@@ -160,9 +162,27 @@ class VerificationConfig:
     lone_unseen_per_view: float = 4.0
     """The same while it is the episode's only hypothesis (nothing else to pursue; no false
     positive seen yet), unitless."""
+    triangulated_unseen_per_view: float = 8.0
+    """The same (when larger than the two above) once its support spans two positions (AVD's 12
+    headings of one spot are one position, `mapping.posegraph.PoseGraph.position_id`), unitless. A
+    silent view is then weak evidence: false detections agreeing from two places are a rarer
+    coincidence than missed detections of a real target, while a hypothesis that rests on one
+    place stays easy to drop (on Home_001_2's metadata at 80 % misses the only hypothesis, seen
+    from two places, was dropped a move or two short of its destination)."""
     stop_views: int = 3
     """A confirmed hypothesis with this many views stops the agent at its destination even when
     that frame does not show it (a miss is then likelier than a coincidence), count."""
+    lone_stop_positions: int | None = 2
+    """The same for a confirmed hypothesis whose support spans this many positions while it is the
+    episode's only one and no frame can contradict it (not checkable, see
+    `other_objects_contradict`, whose silent-destination rule serves the checkable ones): no false
+    detection seen in the episode, and agreeing views from different places, make a silent
+    destination frame a likelier miss than a coincidence, count; None: never (only `stop_views`)."""
+    lone_docks_to_destination: bool = True
+    """Docking toward the episode's only hypothesis, one no frame can contradict, goes on to its
+    destination when silent views on the way stop it being live, and the destination decides
+    (stop, a second look, or hold and lower): there is nothing else to pursue, and the frames of
+    the approach are the likeliest to add views. False: docking turns back as soon as it is not live."""
     destination_tries: int = 2
     """Destinations tried for a hypothesis (each a different pose) before it waits for a new view, count."""
     look_again_max_moves: int | None = 4
@@ -178,6 +198,13 @@ class VerificationConfig:
     """When the moves left are no more than the docking path to the best-supported hypothesis
     (live or not) plus this many, the agent docks there and stops whatever it sees: a guess beats
     running out of moves, moves; None: never (the search may end at the budget)."""
+    last_guess_any_destination: bool = True
+    """The last guess at a hypothesis no frame can contradict (not checkable) may dock to a
+    destination already tried for it: it stops whatever is in view, the destinations tried first
+    are the best for the estimate, and where detections are missed their silent frames say little
+    (on Home_001_2's metadata at 80 % misses, guesses sent elsewhere failed the success rule);
+    False, or a checkable hypothesis (its silent destinations already stop the agent, see
+    `other_objects_contradict`): only to untried ones."""
     guess_unexplored_fraction: float | None = 0.05
     """The last guess comes early once the search has nothing left to pursue: no hypothesis is
     eligible and the frames so far have seen all candidate cells but this fraction of them (the
@@ -199,13 +226,15 @@ class VerificationConfig:
     contradictions are not looked for (detectors without `detect_others` give none either)."""
 
     def __post_init__(self) -> None:
-        for name in ("agree_radius_m", "bearing_agree_radius_m", "unseen_per_view", "lone_unseen_per_view"):
+        for name in ("agree_radius_m", "bearing_agree_radius_m", "unseen_per_view", "lone_unseen_per_view", "triangulated_unseen_per_view"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
         for name in ("confirm_views", "stop_views", "destination_tries"):
             if not 1 <= getattr(self, name) <= 100:
                 raise ValueError(f"{name} must be in [1, 100], got {getattr(self, name)}")
+        if self.lone_stop_positions is not None and not 1 <= self.lone_stop_positions <= 100:
+            raise ValueError(f"lone_stop_positions must be in [1, 100] or None, got {self.lone_stop_positions}")
         if self.look_again_max_moves is not None and not 1 <= self.look_again_max_moves <= 10_000:
             raise ValueError(f"look_again_max_moves must be in [1, 10000] or None, got {self.look_again_max_moves}")
         if self.guess_unexplored_fraction is not None and not 0 <= self.guess_unexplored_fraction < 1:

@@ -5,9 +5,12 @@ A *hypothesis* is a world point (the target estimate of the detections that agre
 two sets of poses: its *support*, the poses whose frames reported a detection that agrees with it,
 and its *unseen* set, the poses whose frames should have shown it (the caller decides, from the
 visibility cache and the camera) and reported nothing that agrees. Poses are counted once: AVD's
-frames are fixed, so seeing one again adds nothing. With ``k = unseen_per_view``, or
+frames are fixed, so seeing one again adds nothing. Its *positions* are the distinct places
+(`mapping.posegraph.PoseGraph.position_id`) of its support. With ``k = unseen_per_view``, or
 ``lone_unseen_per_view`` while it is the episode's only hypothesis (there is nothing else to
-pursue, and the detector has shown no false positive yet):
+pursue, and the detector has shown no false positive yet), raised to
+``triangulated_unseen_per_view`` once it has two positions (independent support: a silent view
+then weighs less):
 
     live       ⇔  |unseen| < k · |support|
                   (|contradicted| < |support| instead, for a *checkable* hypothesis)
@@ -99,14 +102,29 @@ class Hypotheses:
 
     config: VerificationConfig
     items: list[Hypothesis] = field(default_factory=list)
+    position_of: np.ndarray | None = None
+    """(n_poses,) int position id of each pose (`mapping.posegraph.PoseGraph.position_id`); None:
+    every pose is a position of its own."""
 
     # -- the rule ---------------------------------------------------------------------------------
     def live(self, h: Hypothesis) -> bool:
         c = self.config
-        k = c.lone_unseen_per_view if len(self.items) == 1 else c.unseen_per_view
+        k = c.lone_unseen_per_view if self.lone() else c.unseen_per_view
         if c.other_objects_contradict and h.checkable:
             return len(h.contradicted) < len(h.support)
+        if self.positions(h) >= 2:
+            k = max(k, c.triangulated_unseen_per_view)
         return len(h.unseen) < k * len(h.support)
+
+    def lone(self) -> bool:
+        """Whether the episode has one hypothesis only (every detection so far agreed with it)."""
+        return len(self.items) == 1
+
+    def positions(self, h: Hypothesis) -> int:
+        """The distinct positions of h's support, count (its poses when `position_of` is None)."""
+        if self.position_of is None:
+            return len(h.support)
+        return len({int(self.position_of[p]) for p in h.support})
 
     def eligible(self, h: Hypothesis) -> bool:
         return self.live(h) and len(h.support) > h.hold
@@ -135,8 +153,8 @@ class Hypotheses:
 
     def summary(self, h: Hypothesis) -> dict:
         """As episode.json's steps record it."""
-        return {"id": h.id, "support": len(h.support), "unseen": len(h.unseen), "contradicted": len(h.contradicted),
-                "live": self.live(h), "confirmed": self.confirmed(h)}  # fmt: skip
+        return {"id": h.id, "support": len(h.support), "positions": self.positions(h), "unseen": len(h.unseen),
+                "contradicted": len(h.contradicted), "live": self.live(h), "confirmed": self.confirmed(h)}  # fmt: skip
 
     # -- association ------------------------------------------------------------------------------
     def distance_m(self, h: Hypothesis, probe: Probe, max_range_m: float) -> float:

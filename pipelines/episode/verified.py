@@ -37,7 +37,7 @@ class VerifiedSearchThenDock(SearchThenDock):
     def __init__(self, ctx: EpisodeContext, replan: bool) -> None:
         super().__init__(ctx, replan)
         self.cfg = ctx.planner.verification
-        self.hypotheses = Hypotheses(self.cfg)
+        self.hypotheses = Hypotheses(self.cfg, position_of=ctx.bundle.pose_graph.position_id)
         self._localisers: dict[int, TargetLocaliser] = {}
         self._depth_read: set[int] = set()  # read from depth once: a bearing-only guess no longer moves them
         self._refined: set[int] = set()  # of them, those first read from depth in this frame
@@ -143,6 +143,8 @@ class VerifiedSearchThenDock(SearchThenDock):
         """Dock toward the best eligible hypothesis (a new plan when it changes, a re-plan when a new
         view refined it); its estimate when (re-)planned, else None."""
         best = self._committed if self._final else self.hypotheses.best()
+        if best is None and self._docks_on(self._committed):
+            best = self._committed
         if best is None:
             if self._committed is not None:
                 self._committed, self._docker = None, self.new_docker()
@@ -153,6 +155,14 @@ class VerifiedSearchThenDock(SearchThenDock):
             return None
         self._docker.on_detection(best.xyz_m, pose, refined=best.id in self._refined)
         return best.xyz_m
+
+    def _docks_on(self, h: Hypothesis | None) -> bool:
+        """Whether docking goes on toward `h`, though not live, to its destination
+        (`VerificationConfig.lone_docks_to_destination`): h is the only hypothesis, no frame can
+        contradict it (a checkable one has the contradiction rule), docking is under way and has
+        not reached a destination of h that failed to confirm it."""
+        return (self.cfg.lone_docks_to_destination and h is not None and not h.checkable and self.hypotheses.lone()
+                and self._docker.active and len(h.support) > h.hold)  # fmt: skip
 
     def decide(self, pose: int, at_end: bool) -> Decision:
         for _ in range(len(self.hypotheses.items) + 1):  # each pass holds one hypothesis back
@@ -173,13 +183,19 @@ class VerifiedSearchThenDock(SearchThenDock):
 
     def _verified(self, pose: int) -> bool:
         """At the destination: stop if the hypothesis is confirmed and the frame shows it (or it
-        has `VerificationConfig.stop_views` views); else try the next destination for it, up to
-        `destination_tries` in all; then it waits for one more agreeing view, and if this frame did
+        has `VerificationConfig.stop_views` views, or `lone_stop_positions` positions while it is
+        the only hypothesis and cannot be contradicted); else try the next destination for it, up
+        to `destination_tries` in all; then it waits for one more agreeing view, and if this frame did
         not even show it, its detections are retracted from the belief and its cells lowered."""
-        h, hyps = self._committed, self.hypotheses
+        h, hyps, cfg = self._committed, self.hypotheses, self.cfg
         assert h is not None
         in_view = h.id in self._agreeing
-        if hyps.confirmed(h) and (in_view or len(h.support) >= self.cfg.stop_views):
+        # agreeing views from different places, and no false detection in the episode: a silent
+        # frame here is likelier a miss than the coincidence of two false detections (a checkable
+        # hypothesis has its own silent-destination rule, after the second look)
+        lone_placed = (cfg.lone_stop_positions is not None and hyps.lone() and not h.checkable
+                       and hyps.positions(h) >= cfg.lone_stop_positions)  # fmt: skip
+        if hyps.confirmed(h) and (in_view or len(h.support) >= cfg.stop_views or lone_placed):
             self._event = f"verified {h.id}"
             return True
         h.tried.add(pose)
@@ -206,8 +222,10 @@ class VerifiedSearchThenDock(SearchThenDock):
         return False
 
     def _last_guess(self, pose: int) -> bool:
-        """Dock to the likeliest hypothesis and stop whatever is in view (a guess beats running out
-        of moves, or searching a map with nothing left in it): once the search has seen all but
+        """Dock to the likeliest hypothesis (to any destination of it, tried or not, when no frame
+        can contradict it: `VerificationConfig.last_guess_any_destination`) and stop whatever is
+        in view (a guess beats running out of moves, or searching a map with nothing left in it):
+        once the search has seen all but
         `VerificationConfig.guess_unexplored_fraction` of the candidate cells, or when the moves
         left are no more than the docking path there plus `last_guess_margin_moves` (weighed in
         the last `LAST_GUESS_WINDOW` moves)."""
@@ -219,7 +237,11 @@ class VerifiedSearchThenDock(SearchThenDock):
         explored = self._explored(h)
         if not explored and (margin is None or left > LAST_GUESS_WINDOW):
             return False
-        docker = self.new_docker(frozenset(h.tried))  # a destination not already tried for it
+        # a guess stops whatever is in view: the destinations already tried are the best for the
+        # estimate, and where detections are missed their silence says little (a checkable
+        # hypothesis' silent destinations already stopped the agent: `_verified`)
+        anywhere = self.cfg.last_guess_any_destination and not h.checkable
+        docker = self.new_docker(frozenset() if anywhere else frozenset(h.tried))
         plan = docker.on_detection(h.xyz_m, pose)
         if plan is None or (not explored and len(plan.steps) + (margin or 0) < left):
             return False

@@ -81,6 +81,38 @@ def test_live_confirmed_and_hold():
     assert hyps.likeliest() is g
 
 
+def test_support_from_two_positions_makes_silent_views_weigh_less():
+    cfg = VerificationConfig(unseen_per_view=2.0, lone_unseen_per_view=4.0, triangulated_unseen_per_view=8.0)
+    hyps = Hypotheses(cfg, position_of=np.array([0, 0, 1] + [2] * 20))  # poses 0 and 1 share a position
+    h = hyps.open(np.zeros(3))
+    h.support = {0, 1}  # two views from one place
+    h.unseen = set(range(3, 11))  # 8 silent views
+    assert hyps.positions(h) == 1 and not hyps.live(h)  # alone: 8 >= 4 * 2
+    h.support = {0, 2}  # two places
+    assert hyps.positions(h) == 2 and hyps.live(h)  # 8 < 8 * 2
+    h.unseen = set(range(3, 19))
+    assert not hyps.live(h)  # 16 >= 8 * 2
+    g = hyps.open(np.ones(3))  # a rival: the lone allowance goes, the two places' stays
+    g.support = {20}
+    h.unseen = set(range(3, 18))
+    assert not hyps.lone() and hyps.live(h)  # 15 < 8 * 2
+    h.support = {0, 1}
+    assert not hyps.live(h)  # one place, with a rival: 15 >= 2 * 2
+    one = Hypotheses(VerificationConfig(), position_of=None)  # without positions, poses count
+    k = one.open(np.zeros(3))
+    k.support = {0, 1}
+    assert one.positions(k) == 2
+
+
+def test_a_checkable_hypothesis_keeps_the_contradiction_rule_whatever_its_positions():
+    hyps = Hypotheses(VerificationConfig(), position_of=np.arange(30))
+    h = hyps.open(np.zeros(3))
+    h.checkable, h.support, h.unseen, h.contradicted = True, {0, 1}, set(range(2, 28)), {2, 3}
+    assert not hyps.live(h)  # contradicted as often as supported, however few the silent views weigh
+    h.contradicted = {2}
+    assert hyps.live(h)
+
+
 def test_best_prefers_confirmed_then_support_then_recency():
     hyps = Hypotheses(VerificationConfig())
     a, b, c = (hyps.open(np.full(3, float(i))) for i in range(3))
