@@ -1,7 +1,8 @@
 """A hypothesis seen from two places (``verification.triangulated_unseen_per_view``,
 ``lone_stop_positions``) and docking toward the only hypothesis (``lone_docks_to_destination``):
 where detections are missed, the only hypothesis, seen from two positions, stops the agent at its
-destination though that frame is silent; with a rival hypothesis in the episode it does not. And
+destination though that frame is silent (``lone_stop_positions=2``, off by default); with a rival
+hypothesis in the episode it does not. And
 docking toward the only hypothesis goes on to its destination when silent views on the way stop
 it being live, where without the rule it turns back. And the last guess may go back to a
 destination already tried (``last_guess_any_destination``)."""
@@ -21,6 +22,8 @@ TARGET = "tapatio_hot_sauce"
 #: Contradictions need depth and `detect_others`: off, the tiny scene's hypotheses follow the
 #: unseen-count rule, as bearing-only ones do on AVD's metadata.
 NO_CONTRADICTION = "verification.other_objects_contradict=false"
+#: The silent-destination stop of the only hypothesis seen from two places (off by default).
+LONE_STOP = "verification.lone_stop_positions=2"
 
 
 def _policy(tiny_scene, tiny_bundle, overrides=()):
@@ -82,7 +85,7 @@ def two_places(tiny_scene, tiny_bundle):
 
 
 def _seen_from_two_places(tiny_scene, tiny_bundle, two_places, overrides=(), rival=False):
-    ctx, pol = _policy(tiny_scene, tiny_bundle, overrides)
+    ctx, pol = _policy(tiny_scene, tiny_bundle, (LONE_STOP, *overrides))
     (a, box_a), (b, box_b) = two_places
     pol.perceive(0, a, ctx.image_of(a), [Detection(box_a)])
     if rival:  # a detection elsewhere: the episode has seen a false positive (or two targets)
