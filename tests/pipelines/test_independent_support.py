@@ -17,8 +17,9 @@ from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors.base import BACKGROUND_ID, Detection
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.episode.verified import VerifiedSearchThenDock
+from tests.pipelines.conftest import SEEN_ONCE_TARGET
 
-TARGET = "tapatio_hot_sauce"
+TARGET = SEEN_ONCE_TARGET  # the seen_once fixture's target, also the gt episodes'
 #: Contradictions need depth and `detect_others`: off, the tiny scene's hypotheses follow the
 #: unseen-count rule, as bearing-only ones do on AVD's metadata.
 NO_CONTRADICTION = "verification.other_objects_contradict=false"
@@ -148,23 +149,6 @@ def test_docking_toward_the_only_hypothesis_goes_on_to_its_destination(tiny_scen
         assert events[-1].startswith(("not in view", "needs another view", "looking again")), events
         return
     raise AssertionError(f"no view of the target from which docking turns back: {tried}")
-
-
-@pytest.fixture(scope="module")
-def seen_once(tiny_scene, tmp_path_factory):
-    """(detections file, start image): only the start frame's box of the target is detected."""
-    import json
-
-    scene = load_scene(tiny_scene)
-    tid = scene.instance_ids[TARGET]
-    shows = [(max(b.area_px for b in im.boxes if b.instance_id == tid), im.name) for im in scene.images if any(b.instance_id == tid for b in im.boxes)]
-    _, start = sorted(shows)[len(shows) // 2]  # a middling view of it
-    box = max((b for b in scene.image(start).boxes if b.instance_id == tid), key=lambda b: b.area_px)
-    dets = {im.name: [] for im in scene.images}
-    dets[start] = [[box.xmin, box.ymin, box.xmax, box.ymax, tid, 1.0]]
-    path = tmp_path_factory.mktemp("seen_once") / "detections.json"
-    path.write_text(json.dumps(dets))
-    return path, start
 
 
 def test_the_last_guess_may_return_to_a_tried_destination(tiny_bundle, seen_once):

@@ -6,34 +6,16 @@ instead of searching on until the end of the budget. And a second look is only t
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
-from mapping.avd import load_scene
 from mapping.bundle import load_bundle
 from pipelines.episode.runner import play_episode
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.episode.verified import LAST_GUESS_WINDOW
+from tests.pipelines.conftest import SEEN_ONCE_TARGET as TARGET
 
-TARGET = "tapatio_hot_sauce"
 MAX_STEPS = 100
-
-
-@pytest.fixture(scope="module")
-def seen_once(tiny_scene, tmp_path_factory):
-    """(detections file, start image): only the start frame's box of the target is detected."""
-    scene = load_scene(tiny_scene)
-    tid = scene.instance_ids[TARGET]
-    shows = [(max(b.area_px for b in im.boxes if b.instance_id == tid), im.name) for im in scene.images if any(b.instance_id == tid for b in im.boxes)]
-    _, start = sorted(shows)[len(shows) // 2]  # a middling view of it
-    box = max((b for b in scene.image(start).boxes if b.instance_id == tid), key=lambda b: b.area_px)
-    dets = {im.name: [] for im in scene.images}
-    dets[start] = [[box.xmin, box.ymin, box.xmax, box.ymax, tid, 1.0]]
-    path = tmp_path_factory.mktemp("seen_once") / "detections.json"
-    path.write_text(json.dumps(dets))
-    return path, start
 
 
 def _episode(bundle, seen_once, overrides=()):
