@@ -226,10 +226,9 @@ class VerifiedSearchThenDock(SearchThenDock):
         """Dock to the likeliest hypothesis (to any destination of it, tried or not, when no frame
         can contradict it: `VerificationConfig.last_guess_any_destination`) and stop whatever is
         in view (a guess beats running out of moves, or searching a map with nothing left in it):
-        once the search has seen all but
-        `VerificationConfig.guess_unexplored_fraction` of the candidate cells, or when the moves
-        left are no more than the docking path there plus `last_guess_margin_moves` (weighed in
-        the last `LAST_GUESS_WINDOW` moves)."""
+        once the search has seen all but `VerificationConfig.guess_unexplored_fraction` of the
+        candidate cells, or when the moves left are no more than the docking path there plus
+        `last_guess_margin_moves` (weighed in the last `LAST_GUESS_WINDOW` moves)."""
         margin = self.cfg.last_guess_margin_moves
         left = self.ctx.spec.max_steps - self._step
         h = self.hypotheses.likeliest()
