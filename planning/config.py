@@ -172,16 +172,19 @@ class VerificationConfig:
     stop_views: int = 3
     """A confirmed hypothesis with this many views stops the agent at its destination even when
     that frame does not show it (a miss is then likelier than a coincidence), count."""
-    lone_stop_positions: int | None = None
+    lone_stop_positions: int | None = 2
     """The same for a confirmed hypothesis whose support spans this many positions while it is the
     episode's only one and no frame can contradict it (not checkable, see
-    `other_objects_contradict`, whose silent-destination rule serves the checkable ones): no false
-    detection seen in the episode, and agreeing views from different places, make a silent
-    destination frame a likelier miss than a coincidence, count; None (the default): never, only
-    `stop_views`. A trade-off, off by default: on Home_001_2's metadata, 2 takes the APL at 80 %
-    misses from 37.2 to 32.6 moves (the paper's rule: 31.2) but two false detections of one object
-    from two places also stop the agent: SR at 40 % false positives under EAT 0.84 -> 0.81
-    (0.89x the noise-free 0.91, below the 0.9x goal)."""
+    `other_objects_contradict`, whose silent-destination rule serves the checkable ones), unless
+    the destination frame shows another object whose box spans the hypothesis' image column (the
+    detector's `detect_others`): no false detection seen in the episode, and agreeing views from
+    different places, make a silent destination frame a likelier miss than a coincidence; but a
+    false detection is another object taken for the target, and that object then stands where
+    the hypothesis lies. Count; None: never, only `stop_views`. On Home_001_2's metadata (avdb,
+    580 episodes per ratio) APL at 80 % misses 37.2 -> 34.2 moves (the paper's rule: 31.2), at
+    60 % 25.7 -> 25.2; without the other-object test, 32.6 at 80 % but SR at 40 % false
+    positives under EAT 0.84 -> 0.81 (0.89x the noise-free 0.91, below the 0.9x goal), with it
+    0.84 (0.92x)."""
     lone_docks_to_destination: bool = True
     """Docking toward the episode's only hypothesis, one no frame can contradict, goes on to its
     destination when silent views on the way stop it being live, and the destination decides

@@ -125,6 +125,19 @@ class VerifiedSearchThenDock(SearchThenDock):
         # the point itself, not the ray: along a bearing every object in front of or behind h would qualify
         return float(np.hypot(*(probe.xyz_m[:2] - h.xyz_m[:2]))) <= self.hypotheses.radius_m(probe)
 
+    def _other_object_over(self, h: Hypothesis, pose: int) -> bool:
+        """Whether the frame at `pose` shows another object (the detector's `detect_others`) whose
+        box spans the image column h projects to: where h is the target's box-height guess along a
+        bearing, that is what a false detection of the object would have been. False when the
+        detector does not report other objects."""
+        if self._detect_others is None:
+            return False
+        image = self.ctx.image_of(pose)
+        u, _, z = project_point(h.xyz_m, self.ctx.camera_pose(image), self.ctx.scene.intrinsics)
+        if not z > 0:
+            return False
+        return any(box_corners(d.box)[0] <= u <= box_corners(d.box)[2] for d in self._detect_others(image, self.ctx.target_ids))
+
     def _should_see(self, h: Hypothesis, pose: int, T: np.ndarray) -> bool:
         """Whether the frame at `pose` should show `h`: it projects inside the middle of the image
         (`VerificationConfig.view_margin`), in range, and the visibility cache sees its cell."""
@@ -192,10 +205,11 @@ class VerifiedSearchThenDock(SearchThenDock):
         assert h is not None
         in_view = h.id in self._agreeing
         # agreeing views from different places, and no false detection in the episode: a silent
-        # frame here is likelier a miss than the coincidence of two false detections (a checkable
-        # hypothesis has its own silent-destination rule, after the second look)
+        # frame here is likelier a miss than the coincidence of two false detections, unless it
+        # shows another object where h lies, which a false detection of it would have been (a
+        # checkable hypothesis has its own silent-destination rule, after the second look)
         lone_placed = (cfg.lone_stop_positions is not None and hyps.lone() and not h.checkable
-                       and hyps.positions(h) >= cfg.lone_stop_positions)  # fmt: skip
+                       and hyps.positions(h) >= cfg.lone_stop_positions and not self._other_object_over(h, pose))  # fmt: skip
         if hyps.confirmed(h) and (in_view or len(h.support) >= cfg.stop_views or lone_placed):
             self._event = f"verified {h.id}"
             return True

@@ -1,7 +1,7 @@
 """A hypothesis seen from two places (``verification.triangulated_unseen_per_view``,
 ``lone_stop_positions``) and docking toward the only hypothesis (``lone_docks_to_destination``):
 where detections are missed, the only hypothesis, seen from two positions, stops the agent at its
-destination though that frame is silent (``lone_stop_positions=2``, off by default); with a rival
+destination though that frame is silent (``lone_stop_positions=2``), unless it shows another object there; with a rival
 hypothesis in the episode it does not. And
 docking toward the only hypothesis goes on to its destination when silent views on the way stop
 it being live, where without the rule it turns back. And the last guess may go back to a
@@ -23,7 +23,7 @@ TARGET = SEEN_ONCE_TARGET  # the seen_once fixture's target, also the gt episode
 #: Contradictions need depth and `detect_others`: off, the tiny scene's hypotheses follow the
 #: unseen-count rule, as bearing-only ones do on AVD's metadata.
 NO_CONTRADICTION = "verification.other_objects_contradict=false"
-#: The silent-destination stop of the only hypothesis seen from two places (off by default).
+#: The silent-destination stop of the only hypothesis seen from two places (the default).
 LONE_STOP = "verification.lone_stop_positions=2"
 
 
@@ -107,6 +107,21 @@ def test_the_only_hypothesis_seen_from_two_places_stops_at_a_silent_destination(
     pose, events, _ = _dock_silently(ctx, pol, b, 3)
     assert pose == destination and events and events[-1][1] == f"verified {h.id}", events
     assert pose not in h.support  # the frame there is silent: the positions decided
+
+
+def test_another_object_where_the_hypothesis_lies_vetoes_the_silent_stop(tiny_scene, tiny_bundle, two_places):
+    """A false detection is another object taken for the target: a destination frame that shows
+    another object's box across the hypothesis' column does not stop the agent."""
+    ctx, pol, h, b = _seen_from_two_places(tiny_scene, tiny_bundle, two_places)
+    k = ctx.scene.intrinsics
+    other_id = next(i for i in range(1, 10_000) if i not in ctx.target_ids)
+    across = type(two_places[0][1])(0, 0, k.width - 1, k.height - 1, other_id, 0)  # spans every column
+    pol._detect_others = lambda image, target_ids: [Detection(across, 1.0)]
+    destination = pol.docker.destination
+    pose, events, _ = _dock_silently(ctx, pol, b, 3, until=destination)
+    assert pose == destination, events
+    assert not [e for _, e, _ in events if e and e.startswith("verified")], events
+    assert events[-1][1] is not None, events  # the destination decided: a second look, or hold
 
 
 def test_without_the_rule_or_with_a_rival_a_silent_destination_does_not_stop(tiny_scene, tiny_bundle, two_places):
