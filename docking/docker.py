@@ -216,9 +216,12 @@ class Docker:
             return False
         wider = replace(self.config, vertical_margin_rad=self.config.vertical_margin_rad - self.config.keep_vertical_slack_rad)
         held = self._choose(xyz, pose, among=self.plan.destination, config=wider)
-        return RULES.index(held.rule) <= RULES.index(pick.rule) and held.distance_m - pick.distance_m < self.config.replan_closer_m
+        as_good = RULES.index(held.rule) <= RULES.index(pick.rule)
+        return as_good and held.distance_m - pick.distance_m < self.config.replan_closer_m
 
-    def _choose(self, xyz: np.ndarray, pose: int, among: int | None = None, config: DestinationConfig | None = None) -> DestinationChoice:
+    def _choose(
+        self, xyz: np.ndarray, pose: int, among: int | None = None, config: DestinationConfig | None = None
+    ) -> DestinationChoice:
         """The destination for world `xyz` among the poses reachable from `pose` (only pose `among`
         when given, and reachable: how well it qualifies), by this docker's rule (`config`'s when
         given)."""
@@ -239,5 +242,6 @@ class Docker:
                 confirmed[near[states == SEEN]] = True
                 unknown[near[states == UNKNOWN]] = True
         return choose_destination_detailed(
-            xyz, self.pose_graph, self.visibility, self.grid_spec, config or self.config, admissible=reachable, confirmed=confirmed, unknown=unknown
+            xyz, self.pose_graph, self.visibility, self.grid_spec, config or self.config,
+            admissible=reachable, confirmed=confirmed, unknown=unknown,
         )

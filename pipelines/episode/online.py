@@ -238,9 +238,10 @@ class OnlineSearchThenDock:
         """`_redock` from a destination that shows the target (`_arrived`), kept only when its
         destination is worth the moves: another view of the same spot (turning to face the target
         better), or nearer the estimate than `pose` by `APPROACH_GAIN_M` plus `NEAR_GAIN_PER_MOVE_M`
-        per move of its path (`_approach`'s price of a nearer view); else the plan in force stays. The destination rule ranks views by distance alone, and on a map that
-        keeps growing it sent the agent from a view of the target to a pose 20 moves away that
-        looked 0.05 m nearer (medium preset), while a nearer view one move on is still taken."""
+        per move of its path (`_approach`'s price of a nearer view); else the plan in force stays.
+        The destination rule ranks views by distance alone, and on a map that keeps growing it sent
+        the agent from a view of the target to a pose 20 moves away that looked 0.05 m nearer
+        (medium preset), while a nearer view one move on is still taken."""
         old = self._docker
         self._redock(pose)
         plan = self._docker.plan
