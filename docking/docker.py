@@ -4,8 +4,8 @@ Behaviour (issue 5):
 
 - ``replan=True`` (``pomp``): every detection on the way re-localises (the caller passes the new
   point); when the new point moved by `DestinationConfig.replan_min_shift_m` or more, the
-  destination is re-picked and the path re-planned from the current pose. A *fused* point (every
-  depth reading of one object so far, `docking.localiser.TargetLocaliser`'s ``fuse_depth``: the
+  destination is re-picked and the path re-planned from the current pose. A *fused* point (the depth
+  readings of one object so far, gated: `docking.localiser.TargetLocaliser`'s ``fuse_depth``, the
   false-positive handling's hypotheses) re-picks the destination at every reading instead, and
   keeps the plan's unless that no longer qualifies as well or the pick is
   `DestinationConfig.replan_closer_m` closer (`Docker.on_detection`).
@@ -142,7 +142,7 @@ class Docker:
         after bearing-only guesses), so it re-plans (with replanning) however little it moved:
         `DestinationConfig.replan_min_shift_m` is there against the jitter of like estimates, and
         kept a destination picked from a box-height guess 0.2 m off.
-        `fused`: the point fuses every reading so far (`docking.localiser.TargetLocaliser`'s
+        `fused`: the point fuses the readings so far (`docking.localiser.TargetLocaliser`'s
         ``fuse_depth``), so it has little single-view jitter to guard against, and a shift
         threshold would keep plans it invalidates: near the target a tenth of a metre is already
         a heading step (the best view turns from 8 to 22 degrees off the object at 0.5 m); far

@@ -91,8 +91,8 @@ class TargetLocaliser:
         max_range_m: farthest plausible target, metres (the visibility cache's range).
         depth_of: image name → float (H, W) z-depth in metres (0 = missing), or None where the
             frame has no usable depth; None for a scene without depth frames.
-        fuse_depth: a depth estimate fuses every depth reading so far (module docstring); only
-            for a localiser whose detections are all of one object.
+        fuse_depth: a depth estimate fuses the depth readings so far within `FUSE_GATE_M` of the
+            newest (module docstring); only for a localiser whose detections are all of one object.
         occluder_layer_m: None (the paper's closest point), or the depth-layer thickness of
             `localise_in_box_core`'s occluder rule, metres: a nearer layer holding under half the
             core's readings is an occluder's edge, not the object.
