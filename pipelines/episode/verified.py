@@ -69,7 +69,8 @@ class VerifiedSearchThenDock(SearchThenDock):
                 h.unseen.add(pose)
                 if h.checkable:
                     others = self._other_objects(image, T) if others is None else others
-                    if any(self._covers(h, probe, box, T) for probe, box in others):
+                    u = self._column(h, T)
+                    if any(self._covers(h, probe, box, u) for probe, box in others):
                         h.contradicted.add(pose)
         dropped = [h.id for h in hyps.items if h.id in was_live and not hyps.live(h)]
         if dropped:
@@ -115,12 +116,22 @@ class VerifiedSearchThenDock(SearchThenDock):
                 out.append((Probe(one.xyz_m, T[:3, 3].copy(), bearing_ray_world(det.box, intrinsics, T), one.estimate in BEARING_ONLY), det.box))
         return out
 
-    def _covers(self, h: Hypothesis, probe: Probe, box, T: np.ndarray) -> bool:
-        """Whether another object's box stands where `h` lies: h projects inside the box's columns
-        and the box's single-view point lies within the probe's agree radius of h (x-y)."""
+    def _column(self, h: Hypothesis, T: np.ndarray) -> float | None:
+        """The image column h projects to in a camera at `T`, pixels; None when h is behind it."""
         u, _, z = project_point(h.xyz_m, T, self.ctx.scene.intrinsics)
+        return u if z > 0 else None
+
+    @staticmethod
+    def _spans(box, u: float | None) -> bool:
+        """Whether `box`'s columns hold image column `u` (None: never)."""
         x0, _, x1, _ = box_corners(box)
-        if probe.bearing_only or not (z > 0 and x0 <= u <= x1):
+        return u is not None and x0 <= u <= x1
+
+    def _covers(self, h: Hypothesis, probe: Probe, box, u: float | None) -> bool:
+        """Whether another object's box stands where `h` lies: h's image column `u` (`_column`) lies
+        inside the box's columns and the box's single-view point lies within the probe's agree
+        radius of h (x-y)."""
+        if probe.bearing_only or not self._spans(box, u):
             return False  # without depth, where the other object stands along its bearing is a guess
         # the point itself, not the ray: along a bearing every object in front of or behind h would qualify
         return float(np.hypot(*(probe.xyz_m[:2] - h.xyz_m[:2]))) <= self.hypotheses.radius_m(probe)
@@ -133,10 +144,8 @@ class VerifiedSearchThenDock(SearchThenDock):
         if self._detect_others is None:
             return False
         image = self.ctx.image_of(pose)
-        u, _, z = project_point(h.xyz_m, self.ctx.camera_pose(image), self.ctx.scene.intrinsics)
-        if not z > 0:
-            return False
-        return any(box_corners(d.box)[0] <= u <= box_corners(d.box)[2] for d in self._detect_others(image, self.ctx.target_ids))
+        u = self._column(h, self.ctx.camera_pose(image))
+        return u is not None and any(self._spans(d.box, u) for d in self._detect_others(image, self.ctx.target_ids))
 
     def _should_see(self, h: Hypothesis, pose: int, T: np.ndarray) -> bool:
         """Whether the frame at `pose` should show `h`: it projects inside the middle of the image
