@@ -175,17 +175,19 @@ class PerBoxNoisyDetector:
 
     def relabelled(self, image_name: str, target_ids: frozenset[int]) -> frozenset[int]:
         """Indices of the frame's boxes of other instances (never background) reported as the target."""
+        return self._relabelled(self.scene.image(image_name).boxes, self.frame_draws(image_name), target_ids)
+
+    def _relabelled(self, boxes, u: np.ndarray, target_ids: frozenset[int]) -> frozenset[int]:
+        """`relabelled` from the frame's `boxes` and their draws `u` (`frame_draws`)."""
         if not target_ids:
             return frozenset()
-        boxes = self.scene.image(image_name).boxes
-        u = self.frame_draws(image_name)
         return frozenset(k for k, (b, draw) in enumerate(zip(boxes, u))
                          if b.instance_id not in target_ids and b.instance_id != BACKGROUND_ID and draw < self.fp)  # fmt: skip
 
     def detect(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
         boxes = self.scene.image(image_name).boxes
         u = self.frame_draws(image_name)
-        relabelled = self.relabelled(image_name, target_ids)
+        relabelled = self._relabelled(boxes, u, target_ids)
         label = min(target_ids) if target_ids else -1
         out = []
         for k, (b, draw) in enumerate(zip(boxes, u)):
