@@ -19,10 +19,8 @@ from mapping.avd import AvdScene
 from mapping.avd_files import metadata_files
 from mapping.bundle import FILES, save_cameras_npz, sha256_file
 from mapping.config import to_dict
-from mapping.pose_refine import graph_with_poses
 from mapping.posegraph import PoseGraph
 from pipelines.mapbuild.cache import StageKey
-from pipelines.mapbuild.refine import load_refined_poses
 
 NAME = "ingest"
 OUTPUTS: tuple[str, ...] = (FILES["posegraph"], FILES["cameras"])
@@ -39,14 +37,15 @@ class IngestConfig:
 @dataclasses.dataclass(frozen=True, eq=False)
 class IngestInputs:
     scene: AvdScene
-    """The scene, already read (the orchestrator needs it before any stage)."""
+    """The scene, already read (the orchestrator needs it before any stage), with the refine
+    stage's poses when it ran."""
     graph: PoseGraph
-    """``scene.pose_graph()``."""
+    """``scene.pose_graph()``, with the refine stage's poses when it ran."""
     read_seconds: float
     """Wall time of reading the scene, seconds (reported in the stage's info)."""
     refined_sha: str | None = None
-    """sha256 of the bundle's ``refined_poses.npz`` when the refine stage ran (its poses are
-    written instead of the scene's); None keeps the scene's poses."""
+    """sha256 of the bundle's ``refined_poses.npz`` when the refine stage ran (the poses `scene`
+    and `graph` carry then); None: the scene's own poses."""
 
 
 def images_without_colmap_pose(scene: AvdScene) -> int:
@@ -65,9 +64,6 @@ def run(config: IngestConfig, inputs: IngestInputs, out_dir: Path) -> dict[str, 
     """Write ``posegraph.npz`` and ``cameras.npz`` (atomically); the stage's info."""
     scene, graph = inputs.scene, inputs.graph
     T_world_cam = np.stack([im.T_world_cam for im in scene.images])  # (N, 4, 4), scene image order
-    if inputs.refined_sha is not None:
-        T_world_cam = load_refined_poses(out_dir / FILES["refined_poses"], graph.image_names)
-        graph = graph_with_poses(graph, T_world_cam)
     with atomic_path(out_dir / FILES["posegraph"]) as tmp:
         graph.save_npz(str(tmp))
     with atomic_path(out_dir / FILES["cameras"]) as tmp:

@@ -161,16 +161,16 @@ def _run_stages(
     if src == "rgbd" and config.refine.enabled:
         cache.run(refine, config.refine, refine.RefineInputs(scene, graph))
         refined_sha = sha(FILES["refined_poses"])
-    else:
-        cache.drop(refine)
-    cache.run(ingest, ingest.IngestConfig(), ingest.IngestInputs(scene, graph, read_seconds, refined_sha))
-    cache.results[-1].seconds += read_seconds  # the scene was read before the cache could skip ingest
-    if refined_sha is not None:
-        # Every later stage sees the poses ingest wrote (the scene's when refinement was not applied).
+        # Ingest writes, and every later stage sees, the refine stage's poses (the scene's when
+        # refinement was not applied).
         from mapping.pose_refine import graph_with_poses, scene_with_poses
 
         T = refine.load_refined_poses(cache.dir / FILES["refined_poses"], graph.image_names)
         scene, graph = scene_with_poses(scene, T), graph_with_poses(graph, T)
+    else:
+        cache.drop(refine)
+    cache.run(ingest, ingest.IngestConfig(), ingest.IngestInputs(scene, graph, read_seconds, refined_sha))
+    cache.results[-1].seconds += read_seconds  # the scene was read before the cache could skip ingest
 
     floor_z = scene.floor_z_m
     recon: slice_stage.ReconstructionRef | None = None
