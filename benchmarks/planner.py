@@ -14,7 +14,7 @@ Measured in one run, on one core (nothing here is multi-threaded):
    the optional extra ``bench`` (``pip install pomdp-py``); without it this part says so and the
    rest still runs. Differences of pomdp-py's model: moves into a wall clamp instead of being
    illegal, Sample and Check are always allowed (a sampled rock turns bad), y points south.
-3. Active search: a synthetic geometric scene (`planning.testing.lattice_scene`: a lattice of
+3. Active search: a synthetic geometric scene (`tests.planning.lattice_scenes.lattice_scene`: a lattice of
    positions x 12 headings, line of sight through box obstacles) with >= 1500 poses and >= 3000
    candidate cells; `--avs-episodes` searches for random targets from random starts with the
    default planner (1024 simulations, 1024 particles, gamma 0.97), each up to 60 moves:
@@ -42,7 +42,7 @@ sys.path.insert(0, str(ROOT))
 from planning.config import BeliefConfig, PlannerConfig, SearchConfig  # noqa: E402
 from planning.models.rocksample import ROCKS_7_8, START_7_8, RockSample  # noqa: E402
 from planning.planner import ActiveSearchPlanner  # noqa: E402
-from planning.testing import lattice_scene  # noqa: E402
+from tests.planning.lattice_scenes import lattice_scene  # noqa: E402
 from planning.validation import mean_return, simulate_episode  # noqa: E402
 
 RS_SEARCH = SearchConfig(gamma=0.95, epsilon=0.01, n_simulations=1024)

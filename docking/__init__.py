@@ -4,7 +4,7 @@ shortest path there (replanning on every detection for ``pomp``, the first plan 
 
 from docking.destination import DestinationChoice, DestinationConfig, choose_destination, choose_destination_detailed
 from docking.docker import Docker, Plan
-from docking.localise import localise_from_bearing, localise_from_depth
+from docking.estimates import localise_from_bearing, localise_from_depth
 from docking.path import UNREACHABLE, MoveGraph, bfs_distances_to_set, shortest_path
 
 __all__ = [

@@ -15,7 +15,8 @@ Behaviour (issue 5):
 - If the agent is not where the plan expects (it should not happen on AVD's deterministic graph),
   the path to the same destination is re-planned from where it is.
 
-Destinations are restricted to poses reachable from the current pose, so a plan always exists.
+Destinations are restricted to poses reachable from the current pose, so a plan always exists, and
+leave out the `excluded` poses (destinations already tried) while any other is reachable.
 """
 
 from __future__ import annotations
@@ -76,6 +77,7 @@ class Docker:
         config: DestinationConfig = DestinationConfig(),
         move_graph: MoveGraph | None = None,
         view_check: "Callable[[np.ndarray, np.ndarray], np.ndarray] | None" = None,
+        excluded: frozenset[int] = frozenset(),
     ) -> None:
         self.pose_graph = pose_graph
         self.visibility = visibility
@@ -91,6 +93,8 @@ class Docker:
         #: Optional (xyz, candidate poses) → what each candidate's frame says about xyz: int8
         #: `docking.view_check` states (SEEN, HIDDEN, UNKNOWN: a depth hole), or a bool mask (seen).
         self.view_check = view_check
+        #: Poses never picked as destination (those already tried), while any other is reachable.
+        self.excluded = np.fromiter(excluded, dtype=np.int64)
 
     @property
     def destination(self) -> int | None:
@@ -212,12 +216,22 @@ class Docker:
         pick = self._choose(xyz, pose)
         if pick.pose == self.plan.destination:
             return True
-        if not self.moves.reachable_from(pose)[self.plan.destination]:
+        if not self._admissible(pose)[self.plan.destination]:
             return False
         wider = replace(self.config, vertical_margin_rad=self.config.vertical_margin_rad - self.config.keep_vertical_slack_rad)
         held = self._choose(xyz, pose, among=self.plan.destination, config=wider)
         as_good = RULES.index(held.rule) <= RULES.index(pick.rule)
         return as_good and held.distance_m - pick.distance_m < self.config.replan_closer_m
+
+    def _admissible(self, pose: int) -> np.ndarray:
+        """bool (N,): the poses a destination may be, from `pose`: reachable, and not `excluded`
+        unless every reachable pose is."""
+        out = self.moves.reachable_from(pose)
+        if self.excluded.size == 0:
+            return out
+        keep = out.copy()
+        keep[self.excluded] = False
+        return keep if keep.any() else out
 
     def _choose(
         self, xyz: np.ndarray, pose: int, among: int | None = None, config: DestinationConfig | None = None
@@ -225,7 +239,7 @@ class Docker:
         """The destination for world `xyz` among the poses reachable from `pose` (only pose `among`
         when given, and reachable: how well it qualifies), by this docker's rule (`config`'s when
         given)."""
-        reachable = self.moves.reachable_from(pose)
+        reachable = self._admissible(pose)
         if among is not None:
             reachable = reachable & (np.arange(self.pose_graph.n_poses) == among)
         confirmed = unknown = None

@@ -1,6 +1,6 @@
 """Docking on a partly known map: how far a known pose is from the target *through the map*.
 
-When the target is detected from far away in an unknown environment (`pipelines.episode.online`),
+When the target is detected from far away in an unknown environment (`pipelines.methods.pomp_online`),
 the known poses near it may not exist yet: the agent must explore toward it. Euclidean distance is a
 poor guide there (a wall or a table between the agent and the target makes the straight line
 useless), so frontier poses are ranked by a geodesic distance on the agent's own grid under the

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from docking.localise import (
+from docking.estimates import (
     bearing_ray_world,
     localise_from_bearing_and_size,
     localise_from_depth,

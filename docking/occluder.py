@@ -1,6 +1,6 @@
 """Telling an occluder's edge from the object in the depth of a detection box's core.
 
-The paper's estimate is the closest point in the box. The core (`docking.localise.localise_in_box_core`)
+The paper's estimate is the closest point in the box. The core (`docking.estimates.localise_in_box_core`)
 keeps background and occluders at the box's border out, but furniture whose edge cuts *into* the
 core (an object half hidden under an armchair, seen as a few pixels) still holds the closest reading.
 A box is drawn around the object's visible pixels, so the core is mostly the object: its readings

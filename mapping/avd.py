@@ -39,7 +39,7 @@ from mapping.avd_files import (
     read_instance_id_map,
     read_present_instance_names,
 )
-from mapping.errors import DataError
+from common.errors import DataError
 from mapping.intrinsics import AVD_KINECT_1080P, CameraIntrinsics
 from mapping.posegraph import ACTION_NAMES, BLOCKED, PoseGraph
 

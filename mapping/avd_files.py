@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from mapping.errors import DataError
+from common.errors import DataError
 from mapping.intrinsics import CameraIntrinsics
 from mapping.posegraph import ACTION_NAMES
 

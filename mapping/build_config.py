@@ -2,7 +2,7 @@
 
 Defaults live only here. A TOML file (``--config``) may override any subset of keys, and
 ``--set stage.key=value`` any single key; an unknown key is an error naming the nearest valid one
-(`mapping.config.load_config`). Each stage receives only its own sub-config, and the bundle records
+(`common.config.load_config`). Each stage receives only its own sub-config, and the bundle records
 the resolved sub-config and its hash per stage, so a rerun skips a stage whose config is unchanged.
 
 Every numeric setting has physical bounds, stated in its docstring and checked when the dataclass
@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from mapping.config import load_config
-from mapping.errors import ConfigError
+from common.config import load_config
+from common.errors import ConfigError
 
 
 def _fmt(value: Any) -> str:
@@ -197,7 +197,7 @@ class VisibilityConfig(_Checked):
     """Torch device: ``auto`` (cuda if available, else cpu), ``cpu`` or ``cuda``."""
     chunk_elements: int = 1 << 24
     """Bound on the elements of one chunk of the visibility computation, e.g. positions x candidates
-    x 2 x grid lines of a line-of-sight chunk (bounds memory; see `mapping.visibility_compute`);
+    x 2 x grid lines of a line-of-sight chunk (bounds memory; see `mapping.line_of_sight`);
     1024-2**32 (and within the memory budget, `mapping.memory`)."""
     threads: int = 1
     """Torch CPU threads while computing (0 = torch's default); one beats an oversubscribed pool; 0-1024."""

@@ -49,8 +49,8 @@ from typing import Any
 import numpy as np
 
 from mapping.avd_files import METADATA_FILES, metadata_files
-from mapping.errors import BundleError, DataError
-from mapping.json_files import read_json_object
+from common.errors import BundleError, DataError
+from common.json_files import read_json_object
 from mapping.grid import LabelledGrid
 from mapping.intrinsics import CameraIntrinsics
 from mapping.posegraph import PoseGraph
@@ -120,13 +120,22 @@ class MapBundle:
     config: dict[str, Any]
     scene_warning: str | None = None
 
+    @property
+    def footprint_radius_m(self) -> float:
+        """The robot's footprint radius the grid's EMPTY cells were grown by, metres (the slice
+        stage's setting as built; `mapping.build_config.SliceConfig`'s default for a bundle whose
+        config does not record it)."""
+        from mapping.build_config import SliceConfig
+
+        return float(self.config.get("slice", {}).get("footprint_radius_m", SliceConfig().footprint_radius_m))
+
 
 class StaleSceneWarning(UserWarning):
     """A bundle was loaded with ``allow_stale_scene=True`` although its scene changed or is gone."""
 
 
 # ---------------------------------------------------------------------------------------------
-# Hashes (atomic writes live in mapping.atomic).
+# Hashes (atomic writes live in common.atomic).
 
 
 def sha256_file(path: str | Path) -> str:

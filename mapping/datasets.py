@@ -12,7 +12,7 @@ import numpy as np
 from data_manifests import load_manifest
 from mapping.avd import AvdScene
 from mapping.avd_files import read_annotations
-from mapping.errors import DataError
+from common.errors import DataError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

@@ -21,7 +21,7 @@ scenes: within 0.9-2.6x of the blocks it allocates, 1.0-1.3x of the peak memory 
   ~16 bytes per voxel of those blocks.
 - **grid cells**: ~96 bytes a cell of the slice stage's working arrays, the grid covering that
   box (rgbd) or the viewpoints grown by the footprint and the candidate band (posegraph).
-- **visibility tensors** (`mapping.visibility_compute`): a line-of-sight chunk holds
+- **visibility tensors** (`mapping.line_of_sight`): a line-of-sight chunk holds
   ``max(chunk_elements, one position's candidates in range x 2 x grid lines)`` elements at ~64
   bytes each (measured: 40-50), plus the positions x candidates range mask and the output; every
   cell is taken as a candidate (an upper bound).
@@ -38,7 +38,7 @@ import numpy as np
 
 from mapping.avd import DEPTH_UNITS_PER_M, AvdScene
 from mapping.build_config import ReconstructConfig, VisibilityConfig
-from mapping.errors import ConfigError
+from common.errors import ConfigError
 
 GIB = float(1 << 30)
 #: Environment variable holding the memory budget of a build, GiB.
@@ -241,7 +241,7 @@ def grid_estimate(cells: float, cell_key: str, cell_size_m: float) -> MemoryEsti
 def visibility_estimate(
     cfg: VisibilityConfig, cells: float, cell_key: str, cell_size_m: float, n_positions: int, n_poses: int, hfov_rad: float
 ) -> MemoryEstimate:
-    """`mapping.visibility_compute.compute_visibility` over a grid of `cells` cells, all taken as
+    """`mapping.line_of_sight.compute_visibility` over a grid of `cells` cells, all taken as
     candidates (an upper bound), from `n_positions` distinct positions holding `n_poses` poses."""
     r = cfg.range_m[1] / cell_size_m  # range, cells
     n_lines = math.ceil(r) + 2

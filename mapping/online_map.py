@@ -5,14 +5,14 @@ what the agent observes, plus the poses and moves it knows.
 The simulated sensor (`OnlineMap.observe`) stands in for a depth frame on a pose-graph bundle: from
 the visited pose, rays fan over the camera's horizontal field of view out to the maximum range on
 the *true* grid; every cell a ray crosses up to and including the first OCCLUSION cell is revealed
-with its true label (the camera's own cell never occludes, as in `mapping.visibility_compute`).
+with its true label (the camera's own cell never occludes, as in `mapping.line_of_sight`).
 Rays are sampled every half cell, so a cell is revealed when a sample falls in it.
 
 With depth frames (`OnlineMap.frames` set), the frame at a visited pose is sliced instead, by the
-same z-band rules as `pomp-build-map` (`mapping.frame_slice`): band cells OCCLUSION, the cells of
+same z-band rules as `pomp-build-map` (`mapping.frame_zband`): band cells OCCLUSION, the cells of
 the frame's surfaces CANDIDATE, the footprint of the known poses' positions EMPTY, and — the one
 addition, stated — open floor EMPTY: cells some frame saw at floor height, with nothing any frame
-saw standing on the floor (`mapping.frame_slice.floor_and_raised`) or OCCLUSION within the
+saw standing on the floor (`mapping.frame_zband.floor_and_raised`) or OCCLUSION within the
 footprint radius (where the robot could stand: the floor in a 0.4 m gap between a sofa and a table
 is not open, and a walking-distance map through it sends the robot to poses that are not there).
 Without it the floor beyond the known positions stays CANDIDATE: furniture to the planner and the
@@ -49,6 +49,7 @@ from mapping import _raycast
 from mapping.grid import GridSpec, Label, LabelledGrid
 from mapping.posegraph import ACTION_NAMES, BLOCKED, PoseGraph
 from mapping.slice import footprint_mask
+from mapping.visibility import VisibilityCache
 
 _OCC = np.uint8(Label.OCCLUSION)
 _EMPTY = np.uint8(Label.EMPTY)
@@ -120,7 +121,7 @@ class OnlineMap:
         changed_at: int64 (rows*cols,) the `version` at which each cell was last revealed (-1: never).
         version: how many times `observe` changed the map (revealed cells or learnt moves).
         frames: None for the simulated ray sensor; else pose → (occlusion, observed, floor, raised)
-            bool (rows, cols) masks of its depth frame sliced by the z-band (`mapping.frame_slice`).
+            bool (rows, cols) masks of its depth frame sliced by the z-band (`mapping.frame_zband`).
         footprint_radius_m: with `frames`, cells within this of a known pose's position are
             EMPTY unless OCCLUSION (the slice config's `footprint_radius_m`), metres.
     """
@@ -225,7 +226,7 @@ class OnlineMap:
         return revealed, seen
 
     def _sliced_frame(self, pose: int) -> tuple[np.ndarray, np.ndarray]:
-        """The depth frame sliced by the z-band (`mapping.frame_slice`), accumulated with the
+        """The depth frame sliced by the z-band (`mapping.frame_zband`), accumulated with the
         whole-scene slice's precedence: observed cells CANDIDATE, band cells OCCLUSION, the
         footprint of the known poses' positions EMPTY unless OCCLUSION; open floor EMPTY unless
         OCCLUSION or some frame saw anything on it (a cell is floor only if every frame agrees)."""
@@ -296,6 +297,23 @@ class OnlineMap:
         self._runs[pose] = runs
         self._ray_max[pose] = _raycast.register_rays(self._bits, runs[0], runs[2], pose, self.changed_at)
         self._registered[pose] = True
+
+    def known_visibility(self, candidate_cells: np.ndarray) -> VisibilityCache:
+        """The predicted views of the known poses (`predicted_views`) as a visibility cache over
+        the bundle's `candidate_cells` (sorted flat cells; a predicted cell outside them is left
+        out, and the poses not known see nothing): what docking's destination rule reads."""
+        cand = candidate_cells
+        counts = np.zeros(self.graph.n_poses, dtype=np.int64)
+        parts = []
+        known = np.flatnonzero(self.known)
+        for p, view in zip(known.tolist(), self.predicted_views(known)):
+            j = np.searchsorted(cand, view)
+            cols = j[(j < cand.size) & (cand[np.minimum(j, cand.size - 1)] == view)].astype(np.int32)
+            parts.append(cols)
+            counts[p] = cols.size
+        indptr = np.concatenate(([0], np.cumsum(counts)))
+        parts.append(np.zeros(0, dtype=np.int32))
+        return VisibilityCache(cand, indptr, np.concatenate(parts))
 
     def known_graph(self) -> PoseGraph:
         """The world's pose graph with the unknown moves BLOCKED: moves out of unvisited poses, except

@@ -27,7 +27,7 @@ import numpy as np
 from mapping.avd import DEPTH_UNITS_PER_M, AvdScene
 from mapping.build_config import ReconstructConfig
 from mapping.depth_filter import filter_depth_mm
-from mapping.errors import DataError
+from common.errors import DataError
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 A cell is seen from a pose when its centre lies inside the camera's horizontal field of view,
 within the range limits, and the 2-D segment from the camera to it crosses no OCCLUSION cell
-other than the camera's own (see `mapping.visibility_compute`).
+other than the camera's own (see `mapping.line_of_sight`).
 Stored as a boolean CSR matrix: row = pose index (`PoseGraph` order), column = index into
 `candidate_cells` (flat row-major cell indices of the grid, ascending).
 """

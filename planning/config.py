@@ -1,6 +1,6 @@
 """Configuration of the planner: frozen dataclasses, every field documented with its unit.
 
-Load with ``mapping.config.load_config(PlannerConfig, file, overrides)``; dotted keys address the
+Load with ``common.config.load_config(PlannerConfig, file, overrides)``; dotted keys address the
 nested tables (``search.n_simulations=2048``, ``detector.miss_probability=0.2``). Defaults follow
 the POMP authors' code: +1000 for seeing the target, -1 per step, -10 for a revisit, gamma 0.97,
 1024 simulations, 1024 particles.

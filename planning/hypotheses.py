@@ -25,7 +25,7 @@ object stands there" from "nothing was detected there").
 confirm it (`Hypotheses.hold`): it is eligible again only once one more view agrees.
 
 Frames: world x-y plane, metres. Nothing here reads a frame or a detector; the episode's policy
-(`pipelines.episode.policies`) localises and projects, and reports here.
+(`pipelines.methods.verified`) localises and projects, and reports here.
 """
 
 from __future__ import annotations

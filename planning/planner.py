@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapping.errors import PompError
+from common.errors import PompError
 from mapping.posegraph import PoseGraph
 from mapping.visibility import VisibilityCache
 from planning.belief import CategoricalBelief, entropy

@@ -6,7 +6,7 @@ For each recording it starts the Rerun binary shipped in the wheel (``rerun_cli/
 viewer on 127.0.0.1 with a temporary HOME (the CLI writes analytics settings there), drives a
 headless Chromium over the DevTools pipe (software WebGL: ``renderer=webgl``; WebGPU crashes
 there), waits until the picture stops changing, writes ``<out>/<name>.png`` and checks it with
-numpy (`viewer_checks.py`: no view of the default layout is blank, and per recording what that
+numpy (`viewer_check_rules.py`: no view of the default layout is blank, and per recording what that
 layout promises). Exit status 0 when every check passes, 1 otherwise; one line per check.
 
     .venv/bin/python scripts/viewer_check.py [RRD ...] [--out out/viewer_check] [--size 1600x1000]
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from viewer_checks import check_screenshot  # scripts/ is on sys.path when this file runs
+from viewer_check_rules import check_screenshot  # scripts/ is on sys.path when this file runs
 
 ROOT = Path(__file__).resolve().parents[1]
 

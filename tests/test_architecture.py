@@ -1,6 +1,9 @@
 """The package layering (README, "Layout"): pipelines → {planning, docking} → mapping, never upward;
 planning/docking never import open3d, rerun, click or torch; inside pipelines/, the command line is
-on top and the benchmark's definitions at the bottom. And the size rules that keep modules
+on top and the benchmark's definitions at the bottom; the method modules (`pipelines.methods`) sit
+above the episode layer, which finds them through its registry, never by name; figures and
+recordings (viz/) never import the evaluation. No module imports itself through others (no import
+circle, counting imports inside functions too). And the size rules that keep modules
 readable: no module over 400 lines, no function in pipelines/ over 80 lines."""
 
 from __future__ import annotations
@@ -12,17 +15,19 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FORBIDDEN = {
+    "common": {"mapping", "planning", "docking", "pipelines", "numpy", "open3d", "rerun", "click", "torch"},
     "mapping": {"planning", "docking", "pipelines", "rerun", "click"},
     "planning": {"docking", "pipelines", "open3d", "rerun", "click", "torch"},
     "docking": {"planning", "pipelines", "open3d", "rerun", "click", "torch"},
 }
 #: Sub-packages of pipelines/ and the sibling sub-packages each must not import.
 PIPELINES_FORBIDDEN = {
-    "benchmark": {"cli", "episode", "evaluation", "mapbuild", "viz"},
-    "episode": {"cli", "evaluation", "mapbuild"},
+    "avdb": {"cli", "episode", "evaluation", "mapbuild", "viz"},
+    "episode": {"cli", "evaluation", "mapbuild", "methods"},
+    "methods": {"cli", "evaluation", "mapbuild", "viz"},
     "evaluation": {"cli", "mapbuild"},
-    "mapbuild": {"cli", "episode", "evaluation", "benchmark"},
-    "viz": {"cli", "mapbuild"},
+    "mapbuild": {"cli", "episode", "evaluation", "avdb"},
+    "viz": {"cli", "mapbuild", "evaluation"},
 }
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 80
@@ -65,7 +70,7 @@ def test_pipelines_sub_packages_keep_their_layer(sub):
 
 
 def _project_modules() -> list[Path]:
-    return sorted(p for pkg in ("mapping", "planning", "docking", "pipelines", "data_manifests") for p in (ROOT / pkg).rglob("*.py"))
+    return sorted(p for pkg in ("common", "mapping", "planning", "docking", "pipelines", "data_manifests") for p in (ROOT / pkg).rglob("*.py"))
 
 
 def test_no_module_is_too_long():
@@ -80,3 +85,83 @@ def test_no_function_in_pipelines_is_too_long():
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES:
                 long[f"{p.relative_to(ROOT)}:{node.name}"] = node.end_lineno - node.lineno + 1
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines: {long}"
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _type_checking_only(tree: ast.AST) -> set[int]:
+    """ids of the nodes under ``if TYPE_CHECKING:`` (imports for annotations, never run)."""
+    skip = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+            skip |= {id(n) for stmt in node.body for n in ast.walk(stmt)}
+    return skip
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Project module → the project modules it imports when run (anywhere in it, ``if
+    TYPE_CHECKING:`` blocks aside; ``from P import m`` of a module ``m`` counts as importing ``P.m``)."""
+    paths = {_module_name(p): p for p in _project_modules()}
+    graph: dict[str, set[str]] = {}
+    for name, path in paths.items():
+        out = set()
+        tree = ast.parse(path.read_text(), filename=str(path))
+        skip = _type_checking_only(tree)
+        for node in ast.walk(tree):
+            if id(node) in skip:
+                continue
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            out |= {m for m in targets if m in paths and m != name}
+        graph[name] = out
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_circles():
+    circles = _circles(_import_graph())
+    assert not circles, f"modules that import themselves through others: {circles}"
+
+
+def test_circle_detection_finds_a_planted_circle():
+    assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mapping.errors import ConfigError
+from common.errors import ConfigError
 from mapping.synthetic.layout import PRESET_NAMES, Layout, build_layout, presets_manifest
 from mapping.synthetic.scene_dir import PARTIAL_INFIX, dump_json, finish_out, imwrite, os_error, prepare_out, remove_created
 from mapping.synthetic.sensors import SENSOR_NAMES

@@ -24,7 +24,7 @@ contents are chosen (see ``data_manifests/synthetic_scenes.md``):
   the fewest moves of the benchmark move set (forward, backward, rotate_cw, rotate_ccw; blocked
   moves are no edges) to the nearest destination, and to the closest one (the destination whose
   camera centre is nearest the start's in x-y to the millimetre, ties by name, as
-  `pipelines.benchmark.success_set.closest_success_pose` reads AVD's second number).
+  `pipelines.avdb.success_set.closest_success_pose` reads AVD's second number).
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ FILE_NAMES = {"destinations": "destination_images.json", "initial_positions": "A
 
 def closest_destination(start: int, dest: list[int], poses: np.ndarray, names: list[str]) -> int:
     """The destination whose camera centre is nearest the start's in x-y, to the millimetre (ties:
-    image name), as `pipelines.benchmark.success_set.closest_success_pose` reads it."""
+    image name), as `pipelines.avdb.success_set.closest_success_pose` reads it."""
     xy = poses[:, :2, 3]
     return min(dest, key=lambda g: (round(float(np.hypot(*(xy[g] - xy[start]))), 3), names[g]))
 

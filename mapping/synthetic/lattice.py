@@ -28,7 +28,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from mapping.errors import ConfigError
+from common.errors import ConfigError
 from mapping.posegraph import ACTION_NAMES
 from mapping.synthetic.layout import Layout
 

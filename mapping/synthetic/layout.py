@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from data_manifests import load_manifest
-from mapping.errors import ConfigError
+from common.errors import ConfigError
 
 PRESET_NAMES: tuple[str, ...] = ("tiny", "easy", "medium", "hard")
 

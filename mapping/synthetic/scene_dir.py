@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.errors import PompError
+from common.errors import PompError
 
 #: Infix of the temporary folder a scene is written to, beside its final name.
 PARTIAL_INFIX = ".partial-"

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mapping.errors import ConfigError
+from common.errors import ConfigError
 
 if TYPE_CHECKING:
     from mapping.synthetic.layout import Layout

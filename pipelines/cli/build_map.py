@@ -7,9 +7,11 @@ from pathlib import Path
 import click
 
 from pipelines.cli.errors import one_line_errors
+from pipelines.cli.settings import ConfigCommand, print_config, show_config_options
 
 
 @click.command(
+    cls=ConfigCommand,
     help="Turn the AVD scene SCENE_DIR into a map bundle: refine (the camera poses, against the depth frames), "
     "ingest, reconstruct (TSDF), slice, visibility, "
     "quality (synthetic scenes) and build.rrd. Unchanged stages are skipped on a rerun; an up-to-date bundle is "
@@ -18,7 +20,7 @@ from pipelines.cli.errors import one_line_errors
 @click.argument("scene_dir", type=click.Path(path_type=Path))
 @click.option("-o", "--out", "bundle_dir", type=click.Path(path_type=Path), default=None, help="Bundle directory. Default: bundles/<scene name> under the current directory.")
 @click.option("--config", "config_file", type=click.Path(path_type=Path), default=None, help="TOML file overriding any subset of the config keys.")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one config key, e.g. slice.cell_size_m=0.05 (repeatable).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Setting override GROUP.KEY=VALUE (repeatable), e.g. slice.cell_size_m=0.05; --show-config lists them all.")
 @click.option("--source", type=click.Choice(["auto", "rgbd", "posegraph"]), default="auto", show_default=True, help="auto: rgbd when the scene has depth images, else posegraph.")
 @click.option("--force", is_flag=True, help="Rebuild every stage (also overwrites a bundle of another schema version or another scene).")
 @click.option("--no-rrd", is_flag=True, help="Do not write build.rrd.")
@@ -28,15 +30,20 @@ from pipelines.cli.errors import one_line_errors
     help="Memory the build may plan to use, GiB; a setting whose estimate exceeds it is refused before anything is "
     "allocated. Default: $POMP_MEMORY_BUDGET_GB, else half the machine's memory.",
 )
+@show_config_options
 @one_line_errors
 def command(
     scene_dir: Path, bundle_dir: Path | None, config_file: Path | None, overrides: tuple[str, ...], source: str, force: bool,
-    no_rrd: bool, no_progress: bool, memory_budget_gb: float | None,
+    no_rrd: bool, no_progress: bool, memory_budget_gb: float | None, show_config: bool, as_json: bool,
 ) -> None:
     from mapping.build_config import load_build_config
     from pipelines.mapbuild.orchestrator import build_map
 
     config = load_build_config(config_file, overrides)
+    if show_config:
+        return print_config(config, as_json)
+    if scene_dir is None:
+        raise click.UsageError("SCENE_DIR is required")
     report = build_map(
         scene_dir, bundle_dir, config, source=source, force=force, rrd=not no_rrd, progress=not no_progress, memory_budget_gib=memory_budget_gb
     )

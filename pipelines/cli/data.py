@@ -53,8 +53,8 @@ def verify(root: Path | None, scenes: tuple[str, ...], no_images: bool) -> None:
 
 def benchmark_files_status(scene_dir: Path) -> str:
     """One line: which of AVD's AVDB files a scene has, and whether they are valid."""
-    from mapping.errors import PompError
-    from pipelines.benchmark.files import FILES, benchmark_path, scene_benchmark_files
+    from common.errors import PompError
+    from pipelines.avdb.files import FILES, benchmark_path, scene_benchmark_files
 
     present = [f for f in FILES if benchmark_path(scene_dir, f).is_file()]
     if not present:
@@ -75,7 +75,7 @@ def benchmark_files_status(scene_dir: Path) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
 @one_line_errors
 def score_aos_command(paths_json: Path, scene_dirs: tuple[Path, ...], as_json: bool) -> None:
-    from pipelines.benchmark.aos import read_aos_file, score_aos
+    from pipelines.avdb.aos import read_aos_file, score_aos
 
     summary = score_aos(read_aos_file(paths_json), list(scene_dirs)).summary()
     if as_json:

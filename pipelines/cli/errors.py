@@ -7,7 +7,7 @@ from typing import Any, Callable
 
 import click
 
-from mapping.errors import PompError
+from common.errors import PompError
 
 
 def one_line_errors(fn: Callable[..., Any]) -> Callable[..., Any]:

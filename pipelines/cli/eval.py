@@ -7,12 +7,14 @@ from pathlib import Path
 import click
 
 from pipelines.cli.errors import one_line_errors
+from pipelines.cli.settings import ConfigCommand, echo_notices, print_config, show_config_options
 
 DEFAULT_METHODS = "pomp,partial-pomp,random"
 SWEEP_METHODS = "pomp,partial-pomp"
 
 
 @click.command(
+    cls=ConfigCommand,
     help="Run the episodes of a protocol over map BUNDLEs and write the report into REPORT_DIR: "
     "episodes.csv, results.json, table.md (the paper's Table 1), with --sweep sweep.csv and sweep.png "
     "(the paper's Figure 4), and eval.rrd. An interrupted run resumes: finished episodes are not run again."
@@ -32,23 +34,35 @@ SWEEP_METHODS = "pomp,partial-pomp"
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel episodes (default: all cores; with ray and no address, the local Ray's CPUs).")
 @click.option("--ray-address", default=None, help="Address of a running Ray cluster (default: start a local Ray).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the episode sample and of every episode (>= 0).")
-@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None, help="TOML file overriding EvalConfig keys (pipelines/evaluation/evaluate.py).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one config key, e.g. protocol.eat_max_steps=100 (repeatable).")
+@click.option("--config", "config_file", type=click.Path(path_type=Path), default=None, help="TOML file of settings (tables [planner], [docking], [success_rule], [protocol], [sweep], [executor]).")
+@click.option("--set", "overrides", multiple=True, metavar="GROUP.KEY=VALUE",
+              help="Setting override (repeatable), e.g. planner.verification.enabled=false, protocol.eat_max_steps=100, "
+              "sweep.ratios=[0,0.4,0.8]; --show-config lists them all.")
 @click.option("--no-rrd", is_flag=True, help="Do not write eval.rrd (and remove an earlier one, which would show other results).")
 @click.option("--restart", is_flag=True, help="Discard what REPORT_DIR holds (another experiment's results) and start over.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @click.option("-o", "--output", "report_dir", required=True, type=click.Path(path_type=Path), help="Report directory.")
+@show_config_options
 @one_line_errors
 def command(
     bundles: tuple[Path, ...], protocol: str, methods: str | None, detector: str, sweep: str | None, episodes: int | None,
     success: str, executor: str, workers: int | None, ray_address: str | None, seed: int, config_file: Path | None,
-    overrides: tuple[str, ...], no_rrd: bool, restart: bool, no_progress: bool, report_dir: Path,
+    overrides: tuple[str, ...], no_rrd: bool, restart: bool, no_progress: bool, report_dir: Path, show_config: bool, as_json: bool,
 ) -> None:
-    from pipelines.evaluation.config import load_eval_config
+    from common.errors import PompError
+    from pipelines.evaluation.config import parse_eval_config
     from pipelines.evaluation.evaluate import evaluate
 
+    config, notices = parse_eval_config(config_file, overrides)
+    echo_notices(notices)
+    if show_config:
+        return print_config(config, as_json)
+    if not bundles or protocol is None or report_dir is None:
+        raise click.UsageError("BUNDLES, --protocol and -o are required")
     names = [m.strip() for m in (methods or (SWEEP_METHODS if sweep else DEFAULT_METHODS)).split(",") if m.strip()]
-    config = load_eval_config(config_file, overrides)
+    dup = sorted({m for m in names if names.count(m) > 1})
+    if dup:
+        raise PompError(f"--methods names {dup[0]!r} twice")
     outcome = evaluate(
         [b.resolve() for b in bundles], protocol, report_dir, methods=names, detector=detector, sweep=sweep, episodes=episodes,
         executor=executor, workers=workers, ray_address=ray_address, seed=seed, config=config, progress=not no_progress, rrd=not no_rrd,

@@ -7,15 +7,15 @@ from pathlib import Path
 import click
 import numpy as np
 
-from mapping.errors import PompError
-from pipelines.episode.spec import METHODS, EpisodeSpec
+from common.errors import PompError
 from pipelines.cli.errors import one_line_errors
+from pipelines.cli.settings import ConfigCommand, MethodChoice, echo_notices, print_config, show_config_options
 
 
 def default_start(bundle_dir: str, target: str, seed: int) -> str:
     """A seeded start image: one of AVD's initial positions for the target when the scene has
     them (``AVDB/AOS_initial_positions.json``), else an image whose frame does not show the target."""
-    from pipelines.benchmark.files import scene_benchmark_files
+    from pipelines.avdb.files import scene_benchmark_files
     from pipelines.episode.context import bundle_and_scene
     from pipelines.episode.targets import resolve_target
 
@@ -32,34 +32,42 @@ def default_start(bundle_dir: str, target: str, seed: int) -> str:
     return names[int(rng.integers(len(names)))]
 
 
-@click.command(help="Search a scene for TARGET with POMCP over BUNDLE, then dock in front of it.")
+@click.command(cls=ConfigCommand, help="Search a scene for TARGET with POMCP over BUNDLE, then dock in front of it.")
 @click.argument("bundle", type=click.Path(path_type=Path))
 @click.option("--target", required=True, help="AVD instance name, or an EAT equivalence-group name.")
 @click.option("--start", "start_image", help="Start image name. Default: a seeded AVDB initial position.")
-@click.option("--method", type=click.Choice(METHODS), default="pomp", show_default=True)
+@click.option("--method", type=MethodChoice(), default="pomp", show_default=True, help="A registered method: random, partial-pomp, pomp, pomp-online, or a plug-in's.")
 @click.option("--detector", default="gt", show_default=True, help="gt | noisy:miss=R,fp=Q,seed=S[,model=counts|per-box] | file:PATH | torchscript:PATH")
 @click.option("--max-steps", type=click.IntRange(min=1, max=100_000), default=100, show_default=True, help="Move budget.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of every random draw (>= 0).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Config override (repeatable): planner.KEY (or a bare KEY) for the planner, docking.KEY for the docking "
-              "destination (e.g. docking.replan_min_shift_m=0.5), success_rule.KEY for the success-set rule of scenes "
-              "without AVDB/ files (e.g. success_rule.max_centre_offset=0.5).")
+              help="Setting override GROUP.KEY=VALUE (repeatable): planner.KEY (e.g. planner.search.n_simulations=2048), "
+              "docking.KEY (e.g. docking.replan_min_shift_m=0.5), success_rule.KEY (e.g. success_rule.max_centre_offset=0.5); "
+              "--show-config lists them all.")
 @click.option("-o", "--out", "run_dir", type=click.Path(path_type=Path), help="Run directory. Default: runs/<scene>-<target>-<method>-s<seed>.")
 @click.option("--no-rrd", is_flag=True, help="Do not write run.rrd.")
 @click.option("--force", is_flag=True, help="Overwrite a run directory that holds another run.")
+@show_config_options
 @one_line_errors
-def command(bundle, target, start_image, method, detector, max_steps, seed, overrides, run_dir, no_rrd, force) -> None:
+def command(bundle, target, start_image, method, detector, max_steps, seed, overrides, run_dir, no_rrd, force, show_config, as_json) -> None:
     from mapping.bundle import load_bundle
     from pipelines.episode.runner import run_episode
-    from pipelines.episode.spec import route_overrides
+    from pipelines.episode.settings import parse_episode_settings
+    from pipelines.episode.spec import EpisodeSpec
 
+    settings, notices = parse_episode_settings(overrides)
+    echo_notices(notices)
+    if show_config:
+        return print_config(settings, as_json)
+    if bundle is None or target is None:
+        raise click.UsageError("BUNDLE and --target are required")
     loaded = load_bundle(bundle)
     start_image = start_image or default_start(str(bundle), target, seed)
     try:
         loaded.pose_graph.index_of(start_image)
     except KeyError:
         raise PompError(f"{bundle}: start image {start_image!r} is not a pose of this bundle") from None
-    spec = EpisodeSpec(str(Path(bundle).resolve()), target, start_image, method, detector, max_steps, seed, **route_overrides(overrides))
+    spec = EpisodeSpec(str(Path(bundle).resolve()), target, start_image, method, detector, max_steps, seed, settings)
     run_dir = run_dir or Path("runs") / f"{loaded.scene_name or Path(bundle).name}-{target}-{method}-s{seed}"
     result = run_episode(spec, run_dir, rrd=not no_rrd, overwrite=force)
     m = result.metrics

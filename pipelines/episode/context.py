@@ -14,10 +14,9 @@ from docking.destination import DestinationConfig
 from docking.path import MoveGraph
 from mapping.avd import AvdScene, load_scene
 from mapping.bundle import MapBundle, load_bundle
-from mapping.config import load_config
-from mapping.errors import DataError
+from common.errors import DataError
 from mapping.posegraph import POMP_ACTIONS
-from pipelines.benchmark.success_set import ShortestPaths, SuccessRuleConfig, shortest_paths, success_images
+from pipelines.avdb.success_set import ShortestPaths, SuccessRuleConfig, shortest_paths, success_images
 from pipelines.episode.detectors import Detector, parse_detector
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.episode.targets import resolve_target
@@ -42,8 +41,7 @@ def cached_detector(spec: str, scene_dir: str) -> Detector:
 
 
 @lru_cache(maxsize=64)
-def cached_success_images(scene_dir: str, target_ids: frozenset[int], overrides: tuple[str, ...] = ()) -> tuple[str, ...]:
-    rule = load_config(SuccessRuleConfig, None, list(overrides))
+def cached_success_images(scene_dir: str, target_ids: frozenset[int], rule: SuccessRuleConfig = SuccessRuleConfig()) -> tuple[str, ...]:
     return tuple(success_images(cached_scene(scene_dir), target_ids, rule))
 
 
@@ -77,7 +75,7 @@ class EpisodeContext:
         start: start pose index.
         success_images: image names of the success set; `success_poses` their pose indices.
         shortest_paths: moves from the start to the nearest and to the closest success-set image,
-            and where they came from (`pipelines.benchmark.success_set.shortest_paths`).
+            and where they came from (`pipelines.avdb.success_set.shortest_paths`).
         planner: the resolved planner config; `docking` the docking destination config.
         moves: the move graph of the planner's actions (``moves.transitions``: the pose each action
             reaches from each pose).
@@ -103,8 +101,8 @@ class EpisodeContext:
         graph = bundle.pose_graph
         target_ids = resolve_target(spec.target, scene)
         start = graph.index_of(spec.start_image)
-        success = cached_success_images(scene_dir, target_ids, tuple(spec.success_rule_overrides))
-        planner = load_config(PlannerConfig, None, list(spec.planner_overrides))
+        success = cached_success_images(scene_dir, target_ids, spec.settings.success_rule)
+        planner = spec.settings.planner
         moves = MoveGraph(graph, tuple(planner.actions))
         # The benchmark's shortest paths use its own move set, whatever moves the planner may make.
         benchmark_moves = moves if moves.actions == POMP_ACTIONS else MoveGraph(graph, POMP_ACTIONS)
@@ -119,7 +117,7 @@ class EpisodeContext:
             success_poses=frozenset(graph.index_of(n) for n in success),
             shortest_paths=shortest_paths(scene, graph, target_ids, spec.start_image, success, benchmark_moves),
             planner=planner,
-            docking=load_config(DestinationConfig, None, list(spec.docking_overrides)),
+            docking=spec.settings.docking,
             moves=moves,
         )
 

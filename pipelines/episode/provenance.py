@@ -23,14 +23,12 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from docking.destination import DestinationConfig
 from mapping.bundle import FILES, read_manifest
-from mapping.config import canonical_json, load_config, to_dict
-from mapping.errors import BundleError
-from pipelines.benchmark.success_set import SuccessRuleConfig
+from common.config import canonical_json, to_dict
+from common.errors import BundleError
 from pipelines.episode.detectors.parse import parse_detector_spec
+from pipelines.episode.settings import EpisodeSettings
 from pipelines.episode.spec import EpisodeSpec
-from planning.config import PlannerConfig
 
 #: Version of the episode semantics: bump it when a code change alters outcomes for the same inputs.
 RESULTS_VERSION = 1
@@ -76,13 +74,9 @@ def bundle_hash(bundle_dir: str | Path) -> str:
 
 
 @lru_cache(maxsize=64)
-def resolved_configs(planner: tuple[str, ...], success_rule: tuple[str, ...], docking: tuple[str, ...]) -> dict[str, Any]:
-    """The episode's configs with every override applied, as plain data."""
-    return {
-        "planner": to_dict(load_config(PlannerConfig, None, list(planner))),
-        "success_rule": to_dict(load_config(SuccessRuleConfig, None, list(success_rule))),
-        "docking": to_dict(load_config(DestinationConfig, None, list(docking))),
-    }
+def resolved_configs(settings: EpisodeSettings) -> dict[str, Any]:
+    """The episode's resolved configs as plain data."""
+    return {"planner": to_dict(settings.planner), "success_rule": to_dict(settings.success_rule), "docking": to_dict(settings.docking)}
 
 
 def provenance(spec: EpisodeSpec) -> dict[str, Any]:
@@ -96,7 +90,7 @@ def provenance(spec: EpisodeSpec) -> dict[str, Any]:
         "method": spec.method,
         "max_steps": spec.max_steps,
         "seed": spec.seed,
-        "config": resolved_configs(tuple(spec.planner_overrides), tuple(spec.success_rule_overrides), tuple(spec.docking_overrides)),
+        "config": resolved_configs(spec.settings),
     }
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from pipelines.episode.detectors import Detection
-from pipelines.episode.policies import Decision, Policy
+from pipelines.episode.policy import Decision, Policy
 from pipelines.episode.spec import EpisodeResult
 
 
@@ -35,7 +35,7 @@ class StepRecord:
             frame after its move integrated; ``pomp-online``), None for the methods given the map.
         evidence: the false-positive handling's state after this frame
             (``{"event", "committed", "n_hypotheses"}``, see
-            `pipelines.episode.verified.VerifiedSearchThenDock`), None under the paper's rule.
+            `pipelines.methods.verified.VerifiedSearchThenDock`), None under the paper's rule.
     """
 
     step: int

@@ -1,10 +1,10 @@
 """One active-search episode, virtually on AVD's pose graph: explore until the detector reports
-the target, then dock in front of it (the methods are `pipelines.episode.policies`).
+the target, then dock in front of it (the methods: `pipelines.episode.registry`).
 
 The agent moves along AVD's move pointers and at every pose "sees" that pose's frame through a
 detector. The episode ends when the policy stops (at the docking destination, or for the random
 walk on the success set), or when the move budget runs out. Metrics follow the AVD benchmark
-(`pipelines.benchmark.metrics`): path length counts moves (poses visited after the start).
+(`pipelines.avdb.metrics`): path length counts moves (poses visited after the start).
 """
 
 from __future__ import annotations
@@ -16,13 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from mapping.atomic import atomic_path, atomic_write_json
-from mapping.output_dir import OutputError, os_reason, output_dir
-from pipelines.benchmark.metrics import compute_metrics, eat_succeeds
+from common.atomic import atomic_path, atomic_write_json
+from common.output_dir import OutputError, os_reason, output_dir
+from pipelines.avdb.metrics import compute_metrics, eat_succeeds
 from pipelines.episode.context import EpisodeContext, bundle_and_scene
 from pipelines.episode.detectors import Detection
-from pipelines.episode.policies import make_policy
+from pipelines.episode.registry import make_policy
 from pipelines.episode.records import Episode, StepRecord, step_record
+from pipelines.episode.settings import EPISODE_GROUPS
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
 
 
@@ -94,7 +95,7 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
 
 def eat_success(ctx: EpisodeContext, final_image: str, detections: list[Detection]) -> bool:
     """EAT's criterion at the final frame: the detector's best box there (the agent's proposal)
-    overlaps a ground-truth box of the target with IoU > 0.3 (`pipelines.benchmark.metrics`)."""
+    overlaps a ground-truth box of the target with IoU > 0.3 (`pipelines.avdb.metrics`)."""
     proposed = detections[0].box_xyxy if detections else None  # detectors report best first
     truth = [(b.xmin, b.ymin, b.xmax, b.ymax) for b in ctx.scene.image(final_image).boxes if b.instance_id in ctx.target_ids]
     return eat_succeeds(proposed, truth)
@@ -157,11 +158,8 @@ def write_run_outputs(run_dir: Path, episode: Episode) -> None:
         [graph.index_of(n) for n in episode.success_images], np.asarray(estimates[-1]) if estimates else None,
         f"{bundle.scene_name}: {spec.method} searching {spec.target} — {verdict}, {m.path_length} moves (shortest {m.shortest_path_length})",
     )
-    overrides = {
-        "planner_overrides": list(spec.planner_overrides),
-        "success_rule_overrides": list(spec.success_rule_overrides),
-        "docking_overrides": list(spec.docking_overrides),
-    }
+    # the settings that differ from the defaults, as --set reads them back
+    overrides = {"settings": [f"{g}.{s}" for g in EPISODE_GROUPS for s in spec.settings.changed(g)]}
     atomic_write_json(
         run_dir / "episode.json",
         {"spec": r.row() | overrides, "success_set": list(episode.success_images), "steps": [s.to_json() for s in episode.steps]},

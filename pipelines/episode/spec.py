@@ -7,10 +7,10 @@ import hashlib
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from mapping.config import canonical_json
-from pipelines.benchmark.metrics import EpisodeMetrics
+from common.config import canonical_json
+from pipelines.avdb.metrics import EpisodeMetrics
+from pipelines.episode.settings import EpisodeSettings
 
-METHODS = ("pomp", "partial-pomp", "random", "pomp-online")
 
 
 @dataclass(frozen=True)
@@ -21,16 +21,12 @@ class EpisodeSpec:
         bundle_dir: map bundle directory (absolute path recommended).
         target: AVD instance name or EAT equivalence-group name.
         start_image: AVD image name of the start pose.
-        method: one of `METHODS`.
+        method: a registered method (`pipelines.episode.registry`).
         detector: detector spec (``gt``, ``noisy:miss=R,fp=Q,seed=S[,model=counts|per-box]``, ``file:PATH``, ``torchscript:PATH``).
         max_steps: move budget (moves, not poses).
         seed: seed of every random draw in the episode (planner, random walk).
-        planner_overrides: ``dotted.key=value`` overrides of the planner config
-            (`planning.config.PlannerConfig`).
-        success_rule_overrides: ``key=value`` overrides of the success-set rule
-            (`pipelines.benchmark.success_set.SuccessRuleConfig`), for scenes without AVDB/ files.
-        docking_overrides: ``key=value`` overrides of docking's destination choice
-            (`docking.destination.DestinationConfig`).
+        settings: the resolved planner, docking and success-rule settings
+            (`pipelines.episode.settings.EpisodeSettings`).
     """
 
     bundle_dir: str
@@ -40,22 +36,28 @@ class EpisodeSpec:
     detector: str = "gt"
     max_steps: int = 100
     seed: int = 0
-    planner_overrides: tuple[str, ...] = field(default_factory=tuple)
-    success_rule_overrides: tuple[str, ...] = field(default_factory=tuple)
-    docking_overrides: tuple[str, ...] = field(default_factory=tuple)
+    settings: EpisodeSettings = field(default_factory=EpisodeSettings)
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"method {self.method!r} is not one of {METHODS}")
+        from pipelines.episode.registry import names
+
+        if self.method not in names():
+            raise ValueError(f"method {self.method!r} is not one of {list(names())}")
 
     def key_fields(self) -> dict[str, Any]:
-        """What `key` hashes. The success-rule overrides keep their first name
-        (``destination_overrides``) and empty docking overrides are left out, so report folders
-        written before those fields were renamed and added still resume."""
+        """What `key` hashes: the spec's fields, the settings as the overrides that rebuild them
+        from the defaults (`pipelines.episode.settings.EpisodeSettings.changed`), under the names
+        episodes carried when they held override strings (``planner_overrides``, the success
+        rule's as ``destination_overrides``, docking's only when there are any), so report
+        folders written then still resume where their overrides were written canonically
+        (``verification.enabled=false``)."""
         fields = asdict(self)
-        fields["destination_overrides"] = fields.pop("success_rule_overrides")
-        if not self.docking_overrides:
-            del fields["docking_overrides"]
+        del fields["settings"]
+        fields["planner_overrides"] = list(self.settings.changed("planner"))
+        fields["destination_overrides"] = list(self.settings.changed("success_rule"))
+        docking = self.settings.changed("docking")
+        if docking:
+            fields["docking_overrides"] = list(docking)
         return fields
 
     def key(self) -> str:
@@ -69,7 +71,7 @@ class EpisodeResult:
 
     Attributes:
         spec: what was run.
-        metrics: the AVD benchmark's metrics (`pipelines.benchmark.metrics.EpisodeMetrics`).
+        metrics: the AVD benchmark's metrics (`pipelines.avdb.metrics.EpisodeMetrics`).
         wall_seconds: wall time of the whole episode, seconds.
         final_image: image name of the final pose.
         path: the actions taken, by name (what AVD's evaluator replays from the start).
@@ -110,31 +112,3 @@ class EpisodeResult:
             "wall_seconds": round(self.wall_seconds, 4),
         }
 
-
-#: ``--set`` prefixes of `pomp-run` → the spec field they fill; a key without one is a planner key.
-OVERRIDE_GROUPS = {"planner": "planner_overrides", "success_rule": "success_rule_overrides", "docking": "docking_overrides"}
-
-
-def route_overrides(overrides: tuple[str, ...] | list[str]) -> dict[str, tuple[str, ...]]:
-    """Split ``--set`` texts by prefix into the spec's override fields and check each against its
-    config (unknown keys raise `ConfigError` naming the nearest valid key).
-
-    ``planner.KEY=V`` or a bare ``KEY=V`` → `planning.config.PlannerConfig`; ``docking.KEY=V`` →
-    `docking.destination.DestinationConfig`; ``success_rule.KEY=V`` →
-    `pipelines.benchmark.success_set.SuccessRuleConfig`.
-    """
-    from docking.destination import DestinationConfig
-    from mapping.config import load_config
-    from pipelines.benchmark.success_set import SuccessRuleConfig
-    from planning.config import PlannerConfig
-
-    routed: dict[str, list[str]] = {name: [] for name in OVERRIDE_GROUPS.values()}
-    for text in overrides:
-        head, dot, rest = text.partition(".")
-        if dot and head in OVERRIDE_GROUPS and "=" not in head:
-            routed[OVERRIDE_GROUPS[head]].append(rest)
-        else:
-            routed["planner_overrides"].append(text)
-    for cls, name in ((PlannerConfig, "planner_overrides"), (SuccessRuleConfig, "success_rule_overrides"), (DestinationConfig, "docking_overrides")):
-        load_config(cls, None, routed[name])
-    return {name: tuple(values) for name, values in routed.items()}

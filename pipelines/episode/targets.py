@@ -6,7 +6,7 @@ import difflib
 
 from data_manifests import load_manifest
 from mapping.avd import AvdScene
-from mapping.errors import PompError
+from common.errors import PompError
 
 
 class TargetError(PompError):

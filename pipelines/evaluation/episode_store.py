@@ -22,9 +22,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mapping.atomic import atomic_write_text
-from mapping.errors import DataError
-from pipelines.benchmark.metrics import EpisodeMetrics
+from common.atomic import atomic_write_text
+from common.errors import DataError
+from pipelines.avdb.metrics import EpisodeMetrics
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
 
 #: The measured columns: every column whose name ends in ``_seconds``, and only those.

@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from data_manifests import load_manifest
-from mapping.errors import PompError
+from common.errors import PompError
 from mapping.memory import MemoryEstimate, check_within_budget, memory_budget_bytes
-from pipelines.benchmark.metrics import CRITERIA
+from pipelines.avdb.metrics import CRITERIA
 from pipelines.episode.provenance import ContentProvenance
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
 from pipelines.evaluation.config import EvalConfig, Experiment
@@ -127,7 +127,7 @@ def _run_missing(todo: Sequence[PlannedEpisode], store: EpisodeStore, finished: 
     """Run `todo`, appending each finished row to `store` as it arrives (resume survives a kill)."""
     scene_of = {p.spec.key(): p.scene for p in todo}
     specs = [p.spec for p in todo]
-    for result in run_episodes(runner, specs, executor, workers or default_workers(), ray_address, config.chunk_size):
+    for result in run_episodes(runner, specs, executor, workers or default_workers(), ray_address, config.executor.chunk_size):
         key = result.spec.key()
         if key not in scene_of:
             raise PompError(f"runner returned a result for an episode that was not asked for ({key})")

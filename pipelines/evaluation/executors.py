@@ -48,7 +48,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
-from mapping.errors import PompError
+from common.errors import PompError
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
 
 Runner = Callable[[EpisodeSpec], EpisodeResult]

@@ -14,10 +14,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from mapping.errors import ConfigError, DataError, PompError
-from pipelines.episode.detectors.ground_truth import NOISE_MODELS
+from common.errors import ConfigError, DataError, PompError
+from pipelines.episode.detectors.noisy import NOISE_MODELS
 from pipelines.episode.detectors.parse import parse_detector_spec
-from pipelines.episode.spec import METHODS, EpisodeSpec
+from pipelines.episode.registry import names as method_names
+from pipelines.episode.spec import EpisodeSpec
 from pipelines.evaluation.config import SWEEPS, EvalConfig
 from pipelines.evaluation.protocols import PROTOCOLS, ProtocolEpisode, SceneInfo, derive_seed, protocol_episodes, sample_episodes
 
@@ -101,9 +102,9 @@ def plan_episodes(
     """The evaluation's episodes, in report order."""
     if protocol not in PROTOCOLS:
         raise PompError(f"protocol {protocol!r} is not one of {PROTOCOLS}")
-    bad = [m for m in methods if m not in METHODS]
+    bad = [m for m in methods if m not in method_names()]
     if bad or not methods:
-        raise PompError(f"method {bad[0] if bad else ''!r} is not one of {METHODS}")
+        raise PompError(f"method {bad[0] if bad else ''!r} is not one of {list(method_names())}")
     kinds = sweep_kinds(sweep)
     model = sweep_noise_model(detector) if kinds else None
     names = [i.scene for i in infos]
@@ -121,8 +122,8 @@ def plan_episodes(
     max_steps = config.protocol.max_steps(protocol)
     points: list[tuple[str | None, float | None]] = [(None, None)]
     if kinds:  # ratio 0 is the same detector for every kind: planned once, under the first
-        points = [(k, r) for i, k in enumerate(kinds) for r in config.sweep_ratios if not (i and r == 0.0)]
-    plan = []
+        points = [(k, r) for i, k in enumerate(kinds) for r in config.sweep.ratios if not (i and r == 0.0)]
+    plan, settings = [], config.episode
     for t in triples:
         info = by_scene[t.scene]
         ep_seed = derive_seed(seed, "episode", t.scene, t.target, t.start_image)
@@ -130,7 +131,6 @@ def plan_episodes(
             # counts: one noisy scene per (scene, target, seed), whatever the start; per-box: per episode
             det = detector if kind is None or ratio is None else sweep_detector(kind, ratio, seed if model == NOISE_MODELS[0] else ep_seed, model or "")
             for m in methods:
-                spec = EpisodeSpec(info.bundle_dir, t.target, t.start_image, m, det, max_steps, ep_seed, tuple(config.planner_overrides),
-                                   tuple(config.success_rule_overrides), tuple(config.docking_overrides))
+                spec = EpisodeSpec(info.bundle_dir, t.target, t.start_image, m, det, max_steps, ep_seed, settings)
                 plan.append(PlannedEpisode(spec, info.scene, info.difficulty, ratio, kind))
     return sorted(plan, key=PlannedEpisode.sort_key)

@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from data_manifests import load_manifest
-from mapping.errors import DataError
-from pipelines.benchmark.files import DESTINATIONS, INITIAL_POSITIONS, SHORTEST_PATH_LENGTHS, scene_benchmark_files
+from common.errors import DataError
+from pipelines.avdb.files import DESTINATIONS, INITIAL_POSITIONS, SHORTEST_PATH_LENGTHS, scene_benchmark_files
 
 PROTOCOLS = ("avdb", "eat")
 #: Upper bound of the protocols' counts (move budgets, starts per target).
@@ -149,7 +149,7 @@ def scene_info_from_scene(bundle_dir: str | Path, scene_dir: str | Path, image_n
         instance_ids=dict(scene.instance_ids),
         initial_positions=initial,
         benchmark_sources={
-            "success_set": files.source(DESTINATIONS) or "derived rule (pipelines/benchmark/success_set.py)",
+            "success_set": files.source(DESTINATIONS) or "derived rule (pipelines/avdb/success_set.py)",
             "shortest_path_lengths": files.source(SHORTEST_PATH_LENGTHS) or "breadth-first search over the pose graph",
         },
     )

@@ -1,4 +1,4 @@
-"""The evaluation report: the AVD benchmark's metrics (`pipelines.benchmark.metrics`) per scene and
+"""The evaluation report: the AVD benchmark's metrics (`pipelines.avdb.metrics`) per scene and
 method in ``results.json``, the paper's Table 1 as Markdown (``table.md``), the robustness sweep
 (the paper's Figure 4) as ``sweep.csv`` and ``sweep.png``, and ``eval.rrd``.
 
@@ -14,15 +14,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mapping.atomic import atomic_path, atomic_write_json, atomic_write_text
-from pipelines.benchmark.metrics import mean_over_scenes, summarise_rows
+from common.atomic import atomic_path, atomic_write_json, atomic_write_text
+from pipelines.avdb.metrics import mean_over_scenes, summarise_rows
 from pipelines.evaluation.config import Experiment
-from pipelines.episode.detectors.ground_truth import NOISE_MODEL_DEFINITIONS, NOISE_MODELS
+from pipelines.episode.detectors.noisy import NOISE_MODEL_DEFINITIONS, NOISE_MODELS
 from pipelines.evaluation.plan import PlannedEpisode, in_sweep, sweep_kinds, sweep_noise_model
 from pipelines.evaluation.protocols import DIFFICULTY_ORDER
+from pipelines.viz.palette import SWEEP_KINDS, method_label
 
-METHOD_LABELS = {"random": "Random walk", "partial-pomp": "Partial-POMP", "pomp": "POMP", "pomp-online": "POMP, online map"}
-SWEEP_KINDS = {"missing": "missing-detection ratio", "false-positive": "false-positive ratio"}
 METRIC_KEYS = ("sr", "apl", "asppl", "asppl_std", "asppl_closest", "n_episodes", "n_success")
 CRITERION_LABELS = {"avdb": "success: avdb (final image in AVD's success set)", "eat": "success: eat (EAT's rule: final proposed box IoU > 0.3)"}
 
@@ -78,7 +77,7 @@ def table_markdown(block: dict[str, Any], methods: Sequence[str], title: str | N
         lines += [f"### {title}", ""]
     lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + [":-:"] * (len(head) - 1)) + "|"]
     for m in methods:
-        cells = [METHOD_LABELS.get(m, m)]
+        cells = [method_label(m)]
         for entry in [block["scenes"][s]["methods"][m] for s in scenes] + [block["mean"][m]]:
             cells += [_fmt(entry["sr"], 2), _fmt(entry["apl"], 1), f"{_fmt(entry['asppl'], 2)} ({_fmt(entry['asppl_std'], 2)})"]
         lines.append("| " + " | ".join(cells) + " |")
@@ -141,12 +140,12 @@ def sweep_points(plan: Sequence[PlannedEpisode], kinds: Sequence[str]) -> list[t
 
 def write_aos_files(out: Path, plan: Sequence[PlannedEpisode], rows: Sequence[dict[str, str]], methods: Sequence[str],
                     instance_id: dict[tuple[str, str], int], kinds: Sequence[str] = ()) -> tuple[dict[str, Path], list[str]]:
-    """``aos/<method>.json`` in AVD's model-output format (`pipelines.benchmark.aos`); with a sweep
+    """``aos/<method>.json`` in AVD's model-output format (`pipelines.avdb.aos`); with a sweep
     ``aos/<method>-<ratio>.json`` per ratio, or ``aos/<method>-<kind>-<ratio>.json`` when it sweeps
     several `kinds`. A method whose paths AVD's format cannot hold is skipped and named in the
     returned notes."""
-    from mapping.errors import DataError
-    from pipelines.benchmark.aos import aos_paths
+    from common.errors import DataError
+    from pipelines.avdb.aos import aos_paths
 
     (out / "aos").mkdir(exist_ok=True)
     files, notes = {}, []

@@ -24,10 +24,10 @@ import shutil
 from pathlib import Path
 from typing import Any, Iterator
 
-from mapping.atomic import atomic_write_json, remove_stale_temporaries
-from mapping.errors import DataError, PompError
-from mapping.json_files import read_json_object
-from mapping.output_dir import holds_nothing, make_output_dir, os_reason
+from common.atomic import atomic_write_json, remove_stale_temporaries
+from common.errors import DataError, PompError
+from common.json_files import read_json_object
+from common.output_dir import holds_nothing, make_output_dir, os_reason
 
 LOCK = ".pomp-eval.lock"
 CONFIG = "config.json"
@@ -58,8 +58,14 @@ def first_difference(old: Any, new: Any, path: str = "") -> str | None:
 
 
 def read_experiment(report_dir: Path) -> dict[str, Any] | None:
-    """The settings recorded in ``config.json``, None if there is none."""
-    return read_json_object(report_dir / CONFIG, DataError, "the report's settings")
+    """The settings recorded in ``config.json`` (an older version's config block resolved into
+    today's tree: `pipelines.evaluation.config.upgrade_recorded_config`), None if there is none."""
+    from pipelines.evaluation.config import upgrade_recorded_config
+
+    old = read_json_object(report_dir / CONFIG, DataError, "the report's settings")
+    if old is not None and isinstance(old.get("config"), dict):
+        old = {**old, "config": upgrade_recorded_config(old["config"])}
+    return old
 
 
 def _lock(report_dir: Path):

@@ -30,10 +30,10 @@ import time
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
-from mapping.atomic import TMP_PREFIX, atomic_write_json, atomic_write_text, remove_stale_temporaries
+from common.atomic import TMP_PREFIX, atomic_write_json, atomic_write_text, remove_stale_temporaries
 from mapping.bundle import MANIFEST, check_schema, file_record, output_matches, read_manifest
-from mapping.config import canonical_json, config_hash
-from mapping.errors import BundleError
+from common.config import canonical_json, config_hash
+from common.errors import BundleError
 
 
 @dataclasses.dataclass

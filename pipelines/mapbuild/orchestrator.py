@@ -30,14 +30,14 @@ from mapping.avd import AvdScene, load_scene
 from mapping.avd_files import metadata_files
 from mapping.build_config import BuildConfig
 from mapping.bundle import FILES, SCHEMA_VERSION, MapBundle, file_record, load_bundle, scene_file_stats
-from mapping.config import to_dict
-from mapping.errors import DataError
+from common.config import to_dict
+from common.errors import DataError
 from mapping.grid import LABEL_MEANINGS
 from mapping.memory import memory_budget_bytes
 from mapping.posegraph import PoseGraph
-from pipelines.mapbuild import ingest, quality, reconstruct, refine, visibility
-from pipelines.mapbuild import rrd as rrd_stage  # `rrd` is build_map's flag
-from pipelines.mapbuild import slice as slice_stage  # not the builtin
+from pipelines.mapbuild.stages import ingest, quality, reconstruct, refine, visibility
+from pipelines.mapbuild.stages import rrd as rrd_stage  # `rrd` is build_map's flag
+from pipelines.mapbuild.stages import slice as slice_stage  # not the builtin
 from pipelines.mapbuild.budget import check_build_memory
 from pipelines.mapbuild.cache import StageCache, StageResult
 from pipelines.mapbuild.progress import Progress, no_progress, tqdm_progress

@@ -3,6 +3,8 @@
 - `GRID_CLASSES`: the grid's classes (`mapping.grid.Label`), each with a display name, a colour
   and what it means. Rerun gets them as an `AnnotationContext` whose class ids are the label values
   (so a `SegmentationImage` of the label grid shows the names); matplotlib figures get `grid_rgb`.
+- `method_colour` / `method_label`: each method's colour and label, as it registered them
+  (`pipelines.episode.registry`); `SWEEP_KINDS`: the sweep kinds' axis labels.
 - `OVERLAY`: the colours of what is drawn over the map (agent, trail, docking, belief), chosen
   apart from the grid's and from each other, so a person (and `scripts/viewer_check.py`) can tell
   them apart.
@@ -60,14 +62,23 @@ OVERLAY: dict[str, RGB] = {
     "success_set": (170, 0, 210),
 }
 
-#: Colours of the evaluation's methods (RGB), in eval.rrd and its bar charts.
-METHOD_COLOURS: dict[str, RGB] = {"pomp": (31, 119, 180), "partial-pomp": (255, 127, 14), "random": (120, 120, 120)}
+#: The axis label of each sweep kind (`pipelines.evaluation.config.SWEEPS`), in tables and figures.
+SWEEP_KINDS = {"missing": "missing-detection ratio", "false-positive": "false-positive ratio"}
 
 
 def method_colour(method: str, index: int) -> RGB:
-    """The colour of a method; a method outside `METHOD_COLOURS` gets one by its position."""
-    spare = ((44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75), (227, 119, 194))
-    return METHOD_COLOURS.get(method, spare[index % len(spare)])
+    """The colour a method registered (`pipelines.episode.registry`); one that is not registered
+    gets a spare colour by its position `index`."""
+    from pipelines.episode.registry import colour
+
+    return colour(method, index)
+
+
+def method_label(method: str) -> str:
+    """The display label a method registered; its name where it is not registered."""
+    from pipelines.episode.registry import label
+
+    return label(method)
 
 
 def grid_rgb(labels: np.ndarray) -> np.ndarray:

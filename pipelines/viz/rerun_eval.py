@@ -27,8 +27,7 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pipelines.evaluation.report import METHOD_LABELS, SWEEP_KINDS
-from pipelines.viz.palette import method_colour
+from pipelines.viz.palette import SWEEP_KINDS, method_colour, method_label
 
 #: Bar-chart metrics: entity name → (results key, view title).
 BARS = {"SR": ("sr", "SR"), "APL": ("apl", "APL (moves)"), "ASPPL": ("asppl", "ASPPL")}
@@ -37,7 +36,7 @@ BAR_WIDTH = 0.8
 
 
 def _label(m: str) -> str:
-    return METHOD_LABELS.get(m, m)
+    return method_label(m)
 
 
 def _fmt(x: float | None, nd: int) -> str:

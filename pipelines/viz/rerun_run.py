@@ -69,7 +69,7 @@ class RunLogger:
     """Writes run.rrd for one episode. Use `NullRunLogger` when logging is off."""
 
     def __init__(self, path: Path, bundle: MapBundle, scene: AvdScene, target: str, recording_id: str) -> None:
-        # The caller passes a temporary path (`mapping.atomic.atomic_path`) and renames it once
+        # The caller passes a temporary path (`common.atomic.atomic_path`) and renames it once
         # the episode finished, so a failed or interrupted run leaves no run.rrd.
         self.rec = rr.RecordingStream("pomp-run", recording_id=recording_id)
         self.path = Path(path)

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mapping.atomic import atomic_path
-from pipelines.evaluation.report import METHOD_LABELS, SWEEP_KINDS
+from common.atomic import atomic_path
+from pipelines.viz.palette import SWEEP_KINDS, method_colour, method_label, mpl_colour
 
 #: The x axis of each sweep kind.
 AXIS_LABELS = {"missing": "missing detections (%)", "false-positive": "false positives (%)"}
@@ -31,12 +31,12 @@ def _value(v: Any) -> float:
 
 
 def _draw_row(axes: Any, kind: str, rows: Sequence[dict[str, Any]], methods: Sequence[str], noise_model: str | None) -> None:
-    for m in methods:
+    for j, m in enumerate(methods):
         pts = sorted((_value(r["ratio"]), _value(r["sr"]), _value(r["apl"])) for r in rows if r["method"] == m and r["scene"] == "mean")
         xs = [100.0 * p[0] for p in pts]
-        style = STYLES.get(m, {"marker": "o"})
-        axes[0].plot(xs, [p[1] for p in pts], label=METHOD_LABELS.get(m, m), **style)
-        axes[1].plot(xs, [p[2] for p in pts], label=METHOD_LABELS.get(m, m), **style)
+        style = {"marker": "o", **STYLES.get(m, {}), "color": mpl_colour(method_colour(m, j))}
+        axes[0].plot(xs, [p[1] for p in pts], label=method_label(m), **style)
+        axes[1].plot(xs, [p[2] for p in pts], label=method_label(m), **style)
     label = AXIS_LABELS.get(kind, f"{kind} (%)")
     suffix = f" ({noise_model})" if noise_model else ""
     axes[0].set(xlabel=label, ylabel="success rate (SR)", ylim=(0, 1.05), title=f"SR, {SWEEP_KINDS.get(kind, kind)}{suffix}")

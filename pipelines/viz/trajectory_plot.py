@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.atomic import atomic_path
+from common.atomic import atomic_path
 from mapping.bundle import MapBundle
 from pipelines.viz.palette import GRID_CLASSES, OVERLAY, grid_rgb, mpl_colour
 

@@ -14,8 +14,8 @@ from mapping.grid import LabelledGrid
 
 @pytest.fixture(scope="module")
 def docked(tiny_scene):
-    from mapping.visibility_compute import compute_visibility
-    from pipelines.benchmark.success_set import success_images
+    from mapping.line_of_sight import compute_visibility
+    from pipelines.avdb.success_set import success_images
 
     scene = load_scene(tiny_scene)
     g = scene.pose_graph()

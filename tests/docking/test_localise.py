@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from docking.localise import backproject_box, localise_from_bearing, localise_from_depth
+from docking.estimates import backproject_box, localise_from_bearing, localise_from_depth
 from mapping.avd_files import Box
 from mapping.grid import GridSpec, Label, LabelledGrid
 from mapping.intrinsics import CameraIntrinsics
@@ -117,7 +117,7 @@ def test_tiny_synthetic_scene_localisation_accuracy(tiny_scene):
 
 
 def test_triangulate_bearings_crossing_rays():
-    from docking.localise import triangulate_bearings
+    from docking.estimates import triangulate_bearings
 
     target = np.array([2.0, 1.0, 0.5])
     origins = np.array([[0.0, 0.0, 1.0], [0.0, 2.0, 1.0], [1.0, -1.0, 1.0]])
@@ -131,7 +131,7 @@ def test_triangulate_bearings_crossing_rays():
 
 def test_bearing_and_size_range_and_wall_cap():
     """A 0.2 m object 100 px tall at fy 1000 is 2 m away, unless a wall stands nearer on the ray."""
-    from docking.localise import localise_from_bearing_and_size
+    from docking.estimates import localise_from_bearing_and_size
 
     K = CameraIntrinsics(640, 480, 1000.0, 1000.0, 319.5, 239.5)
     T = T_world_cam(0.0, 0.0, 0.0, 0.0)  # camera at the origin looking along +x, level
@@ -149,7 +149,7 @@ def test_bearing_and_size_range_and_wall_cap():
 def test_bearing_and_size_guess_leaves_free_space():
     """A box-height guess that falls where the agent may stand (EMPTY) moves along the bearing to
     the first cell that is not free space; one already on a candidate cell stays."""
-    from docking.localise import localise_from_bearing_and_size
+    from docking.estimates import localise_from_bearing_and_size
 
     K = CameraIntrinsics(640, 480, 1000.0, 1000.0, 319.5, 239.5)
     T = T_world_cam(0.0, 0.0, 0.0, 0.0)

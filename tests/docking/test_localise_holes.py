@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from docking.localise import localise_from_depth, localise_in_box_core
+from docking.estimates import localise_from_depth, localise_in_box_core
 from docking.localiser import DENSE_CORE_FRACTION, ESTIMATES, TargetLocaliser
 from docking.occluder import object_layer_rank
 from mapping.grid import GridSpec, Label, LabelledGrid

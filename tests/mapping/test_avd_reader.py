@@ -10,7 +10,7 @@ import pytest
 
 from mapping.avd import load_scene
 from mapping.datasets import default_avd_root, summarize_scene, verify_download
-from mapping.errors import DataError
+from common.errors import DataError
 from tests.avd_fixtures import write_minimal_scene
 
 REAL_SCENES = {"Home_005_2": 756, "Home_001_2": 1392, "Home_003_2": 1548}

@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mapping.avd import load_scene
-from mapping.errors import DataError
+from common.errors import DataError
 from tests.avd_fixtures import write_minimal_scene
 
 json_values = st.recursive(

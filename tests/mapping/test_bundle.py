@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from mapping.atomic import atomic_path, atomic_write_json
+from common.atomic import atomic_path, atomic_write_json
 from mapping.bundle import SCHEMA_VERSION, load_bundle
-from mapping.errors import BundleError
+from common.errors import BundleError
 
 
 def test_missing_and_not_a_bundle(tmp_path) -> None:

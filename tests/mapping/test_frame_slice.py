@@ -1,4 +1,4 @@
-"""mapping.frame_slice: a depth frame as a mesh (back-projection, depth edges, normals to the
+"""mapping.frame_zband: a depth frame as a mesh (back-projection, depth edges, normals to the
 camera) cut by the z-band rules; and the online map fed with sliced frames of the tiny synthetic
 scene (its labels agree with the bundle's grid where it knows them)."""
 
@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from mapping.build_config import SliceConfig
-from mapping.frame_slice import floor_and_raised, frame_mesh, frame_slicer, slice_frame
+from mapping.frame_zband import floor_and_raised, frame_mesh, frame_slicer, slice_frame
 from mapping.grid import GridSpec, Label
 from mapping.intrinsics import CameraIntrinsics
 from mapping.online_map import OnlineMap

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from mapping.avd import load_scene
 from mapping.build_config import RefineConfig
-from mapping.errors import ConfigError
+from common.errors import ConfigError
 from mapping.pose_refine import graph_with_poses, refine_poses, rigid_fit, scene_with_poses
 from mapping.synthetic.pose_noise import perturb_poses
 from mapping.synthetic.sensors import PoseNoiseModel

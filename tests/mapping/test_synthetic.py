@@ -336,7 +336,7 @@ def test_command_writes_scene_and_refuses_non_empty_out(tmp_path: Path) -> None:
 
 
 def test_bad_arguments_are_config_errors(tmp_path: Path) -> None:
-    from mapping.errors import ConfigError
+    from common.errors import ConfigError
 
     with pytest.raises(ConfigError, match="preset"):
         make_scene(tmp_path / "x", "huge")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mapping.grid import GridSpec, Label, LabelledGrid
-from mapping.visibility_compute import compute_visibility
+from mapping.line_of_sight import compute_visibility
 
 
 def _segment_enters_open_square(p: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:

@@ -39,3 +39,10 @@ def write_box_scene(root: Path, n_positions: int = 4, boxes_per_image=None, rgb_
             img = np.full((h, w, 3), (i * 7) % 256, dtype=np.uint8)
             cv2.imwrite(str(root / "jpg_rgb" / name), img)
     return root
+
+
+def planner_settings(overrides=()):
+    """`EpisodeSettings` with planner overrides (``key=value`` texts of `planning.config.PlannerConfig`)."""
+    from pipelines.episode.settings import episode_settings
+
+    return episode_settings([f"planner.{o}" for o in overrides])

@@ -1,7 +1,7 @@
 """pomp-eval's AOS path files scored by an independently written scorer (this file's, written from
 AVD's published rules, sharing no code with the toolkit) give the SR / APL / ASPPL of results.json:
 on a synthetic scene and on a real scene given a hand-made AVDB folder. Also the toolkit's own
-scorer (`pipelines.benchmark.aos.score_aos`) against the same numbers."""
+scorer (`pipelines.avdb.aos.score_aos`) against the same numbers."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from mapping.datasets import default_avd_root
-from pipelines.benchmark.aos import score_aos
+from pipelines.avdb.aos import score_aos
 from pipelines.evaluation.evaluate import evaluate
 
 MOVES = ("forward", "backward", "rotate_cw", "rotate_ccw")  # AOS action ids 0..3
@@ -112,7 +112,7 @@ def _bfs_lengths(ann: dict, goals: set[str]) -> dict[str, int]:
 @pytest.mark.real_avd
 def test_real_scene_with_a_hand_made_avdb_folder(tmp_path):
     from mapping.avd import load_scene
-    from pipelines.benchmark.success_set import success_images
+    from pipelines.avdb.success_set import success_images
     from pipelines.mapbuild.orchestrator import build_map
 
     root = default_avd_root()

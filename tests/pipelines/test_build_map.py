@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from mapping.build_config import BuildConfig, load_build_config
 from mapping.bundle import SCHEMA_VERSION, load_bundle
-from mapping.errors import BundleError
+from common.errors import BundleError
 from mapping.grid import Label
 from pipelines.mapbuild.orchestrator import build_map
 from pipelines.cli.build_map import command
@@ -83,7 +83,7 @@ def test_rerun_skips_unchanged_stages_and_reruns_changed_ones(tiny_scene_dir, ti
 
 
 def test_interrupted_build_is_refused_then_finished(tiny_scene_dir, tiny_bundle, tmp_path, monkeypatch) -> None:
-    import mapping.visibility_compute as vc
+    import mapping.line_of_sight as vc
 
     out = tmp_path / "b"
     shutil.copytree(tiny_bundle.bundle.path, out)

@@ -10,10 +10,12 @@ from mapping.avd import load_scene
 from mapping.avd_files import Box
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors.base import BACKGROUND_ID, Detection
-from pipelines.episode.detectors.ground_truth import GroundTruthDetector, NoisyDetector
+from pipelines.episode.detectors.ground_truth import GroundTruthDetector
+from pipelines.episode.detectors.noisy import NoisyDetector
 from pipelines.episode.runner import play_episode
 from pipelines.episode.spec import EpisodeSpec
-from pipelines.episode.verified import VerifiedSearchThenDock
+from pipelines.methods.verified import VerifiedSearchThenDock
+from tests.pipelines.scenes import planner_settings
 
 TARGET = "tapatio_hot_sauce"
 
@@ -74,7 +76,7 @@ def test_a_false_positive_is_contradicted_by_the_objects_other_views(tiny_scene,
 
 def test_without_the_rule_nothing_is_contradicted(tiny_scene, tiny_bundle):
     spec = EpisodeSpec(str(tiny_bundle), TARGET, load_scene(tiny_scene).images[0].name, "pomp", "gt", 60, 0,
-                       ("verification.other_objects_contradict=false",))  # fmt: skip
+                       planner_settings(("verification.other_objects_contradict=false",)))  # fmt: skip
     ctx = EpisodeContext.load(spec)
     pol = VerifiedSearchThenDock(ctx, replan=True)
     seen, inst = _other_object_view(ctx, ctx.target_ids)
@@ -95,7 +97,7 @@ def test_a_silent_destination_stops_the_agent_where_detections_are_missed(tiny_s
     silent, stops_there = 0, 0
     for start in starts:
         for overrides in ((), ("verification.other_objects_contradict=false",)):
-            ep = play_episode(EpisodeSpec(str(tiny_bundle), TARGET, start, "pomp", "noisy:miss=0.8,fp=0,seed=0", 60, 0, overrides))
+            ep = play_episode(EpisodeSpec(str(tiny_bundle), TARGET, start, "pomp", "noisy:miss=0.8,fp=0,seed=0", 60, 0, planner_settings(overrides)))
             events = [(s.step, s.evidence["event"]) for s in ep.steps if s.evidence and s.evidence["event"]]
             hits = [t for t, e in events if e.startswith("silent at")]
             if overrides:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mapping.avd import load_scene
-from mapping.errors import ConfigError, DataError, PompError
+from common.errors import ConfigError, DataError, PompError
 from pipelines.episode.detectors import (
     FileDetector,
     GroundTruthDetector,

@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from mapping.errors import PompError
+from common.errors import PompError
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
-from pipelines.benchmark.metrics import EpisodeMetrics
-from pipelines.evaluation.config import EvalConfig
+from pipelines.avdb.metrics import EpisodeMetrics
+from pipelines.evaluation.config import EvalConfig, ExecutorConfig
 from pipelines.evaluation.episode_store import COLUMNS, EpisodeStore
 from pipelines.evaluation.evaluate import evaluate
 from pipelines.evaluation.plan import plan_episodes
@@ -114,7 +114,7 @@ def test_plan_episodes_sample_is_the_same_for_every_method():
 def test_sweep_plan_has_each_ratio_and_a_noisy_detector():
     cfg = EvalConfig()
     plan = plan_episodes(fake_infos(), "avdb", ["pomp", "partial-pomp"], sweep="missing", episodes=1, seed=0, config=cfg)
-    assert sorted({p.ratio for p in plan}) == list(cfg.sweep_ratios)
+    assert sorted({p.ratio for p in plan}) == list(cfg.sweep.ratios)
     p = next(p for p in plan if p.ratio == 0.4)
     assert p.spec.detector == "noisy:miss=0.4,fp=0,seed=0"  # the paper's counts, one noisy scene per (scene, target, seed)
     fp = plan_episodes(fake_infos(), "avdb", ["pomp"], sweep="false-positive", episodes=1, seed=7, config=cfg)
@@ -193,7 +193,7 @@ def test_evaluate_writes_the_report_with_known_metrics(tmp_path):
 
 def test_same_seed_same_file_in_process_and_in_worker_processes(tmp_path):
     _, one = _run(tmp_path, "one", workers=1, methods=("pomp", "random"), episodes=3)
-    _, two = _run(tmp_path, "two", workers=2, methods=("pomp", "random"), episodes=3, config=EvalConfig(chunk_size=1))
+    _, two = _run(tmp_path, "two", workers=2, methods=("pomp", "random"), episodes=3, config=EvalConfig(executor=ExecutorConfig(chunk_size=1)))
     assert one == two
     _, other_seed = _run(tmp_path, "three", workers=1, methods=("pomp", "random"), episodes=3, seed=1)
     assert other_seed != one

@@ -6,7 +6,7 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from pipelines.evaluation.config import EvalConfig  # noqa: E402
+from pipelines.evaluation.config import EvalConfig, ExecutorConfig  # noqa: E402
 from pipelines.evaluation.evaluate import evaluate  # noqa: E402
 from tests.pipelines.test_eval import FakeProvenance, fake_infos, fake_runner  # noqa: E402
 
@@ -19,7 +19,7 @@ def local_ray():
 
 
 def test_ray_and_local_executors_write_the_same_episodes_csv(tmp_path, local_ray):
-    kw = dict(methods=("pomp", "random"), episodes=3, seed=5, infos=fake_infos(), progress=False, runner=fake_runner, config=EvalConfig(chunk_size=2), provenance=FakeProvenance())
+    kw = dict(methods=("pomp", "random"), episodes=3, seed=5, infos=fake_infos(), progress=False, runner=fake_runner, config=EvalConfig(executor=ExecutorConfig(chunk_size=2)), provenance=FakeProvenance())
     local = evaluate([], "avdb", tmp_path / "local", executor="local", workers=2, **kw)
     remote = evaluate([], "avdb", tmp_path / "ray", executor="ray", workers=2, **kw)
     assert remote.n_run == local.n_run == 12

@@ -12,6 +12,7 @@ import pytest
 from mapping.avd import load_scene
 from pipelines.episode.runner import play_episode
 from pipelines.episode.spec import EpisodeSpec
+from tests.pipelines.scenes import planner_settings
 
 TARGET = "tapatio_hot_sauce"
 PAPER = ("verification.enabled=false",)
@@ -37,7 +38,7 @@ def planted(tiny_scene, tmp_path_factory):
 
 def _episode(bundle, planted, method="pomp", overrides=()):
     path, start, _ = planted
-    return play_episode(EpisodeSpec(str(bundle), TARGET, start, method, f"file:{path}", 60, 0, tuple(overrides)))
+    return play_episode(EpisodeSpec(str(bundle), TARGET, start, method, f"file:{path}", 60, 0, planner_settings(overrides)))
 
 
 def _shows_target(scene, image):

@@ -16,8 +16,9 @@ from mapping.avd import load_scene
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors.base import BACKGROUND_ID, Detection
 from pipelines.episode.spec import EpisodeSpec
-from pipelines.episode.verified import VerifiedSearchThenDock
+from pipelines.methods.verified import VerifiedSearchThenDock
 from tests.pipelines.conftest import SEEN_ONCE_TARGET
+from tests.pipelines.scenes import planner_settings
 
 TARGET = SEEN_ONCE_TARGET  # the seen_once fixture's target, also the gt episodes'
 #: Contradictions need depth and `detect_others`: off, the tiny scene's hypotheses follow the
@@ -29,7 +30,7 @@ LONE_STOP = "verification.lone_stop_positions=2"
 
 def _policy(tiny_scene, tiny_bundle, overrides=()):
     start = load_scene(tiny_scene).images[0].name
-    ctx = EpisodeContext.load(EpisodeSpec(str(tiny_bundle), TARGET, start, "pomp", "gt", 60, 0, (NO_CONTRADICTION, *overrides)))
+    ctx = EpisodeContext.load(EpisodeSpec(str(tiny_bundle), TARGET, start, "pomp", "gt", 60, 0, planner_settings((NO_CONTRADICTION, *overrides))))
     return ctx, VerifiedSearchThenDock(ctx, replan=True)
 
 
@@ -175,7 +176,7 @@ def test_the_last_guess_may_return_to_a_tried_destination(tiny_bundle, seen_once
     firsts, guesses = {}, {}
     for on in ("true", "false"):
         spec = EpisodeSpec(str(tiny_bundle), TARGET, start, "pomp", f"file:{path}", 100, 0,
-                           (NO_CONTRADICTION, f"verification.last_guess_any_destination={on}"))  # fmt: skip
+                           planner_settings((NO_CONTRADICTION, f"verification.last_guess_any_destination={on}")))  # fmt: skip
         ep = play_episode(spec)
         events = [(s.step, s.evidence["event"]) for s in ep.steps if s.evidence["event"]]
         guess = [t for t, e in events if e.startswith("last guess")]

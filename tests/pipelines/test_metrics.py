@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from pipelines.benchmark.metrics import EpisodeMetrics, compute_metrics, summarise, summarise_rows
+from pipelines.avdb.metrics import EpisodeMetrics, compute_metrics, summarise, summarise_rows
 
 
 def test_success_path_and_spl():
@@ -54,7 +54,7 @@ def test_blocked_moves_count_as_moves():
 
 
 def test_eat_criterion_and_the_closest_variant():
-    from pipelines.benchmark.metrics import box_iou, eat_succeeds
+    from pipelines.avdb.metrics import box_iou, eat_succeeds
 
     assert box_iou((0, 0, 9, 9), (0, 0, 9, 9)) == 1.0 and box_iou((0, 0, 9, 9), (10, 10, 19, 19)) == 0.0
     assert box_iou((0, 0, 9, 9), (5, 0, 14, 9)) == pytest.approx(50 / 150)

@@ -8,11 +8,11 @@ import numpy as np
 
 from mapping.grid import Label
 from pipelines.episode.context import EpisodeContext
-from pipelines.episode.online import OnlineSearchThenDock
+from pipelines.methods.pomp_online import OnlineSearchThenDock
 from pipelines.episode.runner import play_episode
 from pipelines.episode.spec import EpisodeSpec
 from planning.config import PlannerConfig
-from planning.online import GrowingBelief, _columns, revive_mass
+from planning.growing_belief import GrowingBelief, _columns, revive_mass
 from tests.avd_fixtures import starts_by_name
 
 
@@ -163,7 +163,7 @@ def test_a_frame_seen_again_is_not_localised_again(tiny_scene, tiny_bundle):
 def test_a_destination_that_does_not_show_the_target_gives_way(tiny_scene, tiny_bundle):
     """Reaching a destination whose frame has no detection does not end the episode: docking
     re-plans to a destination not tried yet, until `DESTINATION_TRIES` destinations were reached."""
-    from pipelines.episode import online
+    from pipelines.methods import pomp_online as online
 
     ctx = EpisodeContext.load(_spec(tiny_scene, tiny_bundle))
     pol = OnlineSearchThenDock(ctx)
@@ -172,7 +172,7 @@ def test_a_destination_that_does_not_show_the_target_gives_way(tiny_scene, tiny_
     reached = []
     for step in range(2, 40):
         dest = pol.docker.destination
-        pol._goal = None
+        pol.approach.goal = None
         pol.after_move(0, dest, lambda: 0)  # stand on the destination (its frame joins the map)
         pol.perceive(step, dest, ctx.image_of(dest), [])  # and pretend it shows nothing
         decision = pol.decide(dest, at_end=False)
@@ -205,8 +205,8 @@ class _StubDocker:
 def test_a_new_plan_from_a_view_of_the_target_must_be_worth_its_moves(tiny_scene, tiny_bundle, monkeypatch):
     """At a destination that shows the target, the estimate from depth (`_arrived`), a re-plan is
     kept only for another view of the same spot or a destination nearer by `APPROACH_GAIN_M` +
-    `NEAR_GAIN_PER_MOVE_M` a move."""
-    from pipelines.episode import online
+    `NEAR_GAIN_PER_MOVE_M` a move (`docking.approach`)."""
+    from docking import approach as online
 
     ctx = EpisodeContext.load(_spec(tiny_scene, tiny_bundle))
     pol, dest = _docked(ctx)

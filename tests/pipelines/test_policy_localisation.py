@@ -10,7 +10,7 @@ from docking.localiser import Localisation
 from mapping.avd import load_scene
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
-from pipelines.episode.verified import VerifiedSearchThenDock
+from pipelines.methods.verified import VerifiedSearchThenDock
 from pipelines.episode.spec import EpisodeSpec
 
 TARGET = "tapatio_hot_sauce"
@@ -30,7 +30,7 @@ def test_a_bearing_only_guess_does_not_replace_a_depth_reading(tiny_scene, tiny_
     scene = load_scene(tiny_scene)
     target_id = scene.instance_ids[TARGET]
     frames = [im for im in scene.images if any(b.instance_id == target_id for b in im.boxes)][:3]
-    ctx = EpisodeContext.load(EpisodeSpec(str(tiny_bundle), TARGET, frames[0].name, "pomp", "gt", 60, 0, ()))
+    ctx = EpisodeContext.load(EpisodeSpec(str(tiny_bundle), TARGET, frames[0].name, "pomp", "gt", 60, 0))
     policy = VerifiedSearchThenDock(ctx, replan=True)
     near = np.array([1.0, 1.0, 0.5])
     script = [

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from mapping.datasets import default_avd_root
-from mapping.errors import DataError
+from common.errors import DataError
 from pipelines.evaluation.protocols import (
     ProtocolConfig,
     ProtocolEpisode,

@@ -12,15 +12,16 @@ import pytest
 from mapping.bundle import load_bundle
 from pipelines.episode.runner import play_episode
 from pipelines.episode.spec import EpisodeSpec
-from pipelines.episode.verified import LAST_GUESS_WINDOW
+from pipelines.methods.verified import LAST_GUESS_WINDOW
 from tests.pipelines.conftest import SEEN_ONCE_TARGET as TARGET
+from tests.pipelines.scenes import planner_settings
 
 MAX_STEPS = 100
 
 
 def _episode(bundle, seen_once, overrides=()):
     path, start = seen_once
-    return play_episode(EpisodeSpec(str(bundle), TARGET, start, "pomp", f"file:{path}", MAX_STEPS, 0, tuple(overrides)))
+    return play_episode(EpisodeSpec(str(bundle), TARGET, start, "pomp", f"file:{path}", MAX_STEPS, 0, planner_settings(overrides)))
 
 
 def _events(ep):
@@ -61,7 +62,7 @@ def test_a_second_look_is_only_taken_nearby(tiny_bundle, seen_once):
 
 
 def test_optional_keys_are_switched_off_with_none():
-    from mapping.config import load_config
+    from common.config import load_config
     from planning.config import PlannerConfig
 
     cfg = load_config(PlannerConfig, None, ["verification.guess_unexplored_fraction=none", "verification.look_again_max_moves=None"])

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from pipelines.benchmark.metrics import mean_over_scenes
-from pipelines.benchmark.metrics import summarise_rows as metrics
+from pipelines.avdb.metrics import mean_over_scenes
+from pipelines.avdb.metrics import summarise_rows as metrics
 from pipelines.evaluation.report import SceneColumn, ordered_scenes, results_block, sweep_csv_text, sweep_rows, table_markdown
 from pipelines.viz.sweep_plot import plot_sweep
 from pipelines.viz.rerun_eval import write_eval_rrd

@@ -6,10 +6,10 @@ import pytest
 
 from docking.path import MoveGraph
 from mapping.avd import load_scene
-from mapping.errors import DataError
+from common.errors import DataError
 from mapping.posegraph import POMP_ACTIONS
-from pipelines.benchmark.files import scene_benchmark_files
-from pipelines.benchmark.success_set import (
+from pipelines.avdb.files import scene_benchmark_files
+from pipelines.avdb.success_set import (
     SuccessRuleConfig,
     closest_success_pose,
     shortest_path_length,

@@ -10,7 +10,7 @@ from collections import Counter
 
 import pytest
 
-from mapping.errors import PompError
+from common.errors import PompError
 from pipelines.evaluation.config import EvalConfig
 from pipelines.evaluation.plan import canonical_sweep, in_sweep, plan_episodes, sweep_kinds
 from tests.pipelines.test_eval import _run, fake_infos
@@ -22,14 +22,14 @@ def test_both_kinds_plan_ratio_zero_once_and_every_other_point_apart():
     cfg = EvalConfig()
     plan = plan_episodes(fake_infos(), "avdb", ["pomp"], sweep=BOTH, episodes=2, seed=0, config=cfg)
     one = plan_episodes(fake_infos(), "avdb", ["pomp"], sweep="missing", episodes=2, seed=0, config=cfg)
-    per_point = len(one) // len(cfg.sweep_ratios)
-    assert len(plan) == per_point * (2 * len(cfg.sweep_ratios) - 1)
+    per_point = len(one) // len(cfg.sweep.ratios)
+    assert len(plan) == per_point * (2 * len(cfg.sweep.ratios) - 1)
     keys = [p.spec.key() for p in plan]
     assert len(set(keys)) == len(keys)  # nothing planned twice
     counts = Counter((p.kind, p.ratio) for p in plan)
     assert counts[("missing", 0.0)] == per_point and ("false-positive", 0.0) not in counts
     for kind in ("missing", "false-positive"):
-        for r in cfg.sweep_ratios:
+        for r in cfg.sweep.ratios:
             sel = [p for p in plan if in_sweep(p, kind, r)]
             assert len(sel) == per_point
             miss, fp = (r, 0.0) if kind == "missing" else (0.0, r)

@@ -37,7 +37,7 @@ def corridor():
 
 @pytest.fixture(scope="session")
 def small_scene():
-    """A 5 × 4 lattice room (up to 240 poses) with one obstacle, from `planning.testing`."""
-    from planning.testing import lattice_scene
+    """A 5 × 4 lattice room (up to 240 poses) with one obstacle, from `tests.planning.lattice_scenes`."""
+    from tests.planning.lattice_scenes import lattice_scene
 
     return lattice_scene(nx=5, ny=4, margin_m=0.45, n_obstacles=1, max_range_m=2.0, seed=3)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from mapping.errors import PompError
+from common.errors import PompError
 from mapping.posegraph import POMP_ACTIONS
 from mapping.visibility import VisibilityCache
 from planning.belief import CategoricalBelief, entropy

@@ -84,7 +84,7 @@ def planning_workload() -> dict:
     from planning.models.rocksample import RockSample
     from planning.planner import ActiveSearchPlanner
     from planning.rawptr import CHECKED
-    from planning.testing import lattice_scene
+    from tests.planning.lattice_scenes import lattice_scene
     from planning.validation import simulate_episode
 
     scene = lattice_scene(nx=5, ny=4, margin_m=0.45, n_obstacles=1, max_range_m=2.0, seed=3)

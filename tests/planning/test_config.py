@@ -4,8 +4,8 @@ import inspect
 
 import pytest
 
-from mapping.config import load_config
-from mapping.errors import ConfigError
+from common.config import load_config
+from common.errors import ConfigError
 from planning import config as config_module
 from planning.config import PlannerConfig, SearchConfig
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapping.config import load_config
-from mapping.errors import ConfigError
+from common.config import load_config
+from common.errors import ConfigError
 from planning.belief import CategoricalBelief
 from planning.config import PlannerConfig, VerificationConfig
 from planning.hypotheses import Hypotheses, Probe, ray_point_distance_m

@@ -29,7 +29,7 @@ import mapping.bundle as bundle_module
 from mapping.avd import load_scene
 from mapping.build_config import BuildConfig, load_build_config
 from mapping.bundle import StaleSceneWarning, load_bundle
-from mapping.errors import BundleError, ConfigError, DataError
+from common.errors import BundleError, ConfigError, DataError
 from mapping.memory import BUDGET_ENV, machine_memory_bytes, memory_budget_bytes
 from pipelines.cli.build_map import command as build_command
 from pipelines.cli.make_scene import command as make_scene_command

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from mapping.errors import PompError
+from common.errors import PompError
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.evaluation import executors
 from pipelines.evaluation.executors import check_ray_address, run_ray

@@ -12,7 +12,7 @@ from mapping.avd import load_scene
 from mapping.build_config import RrdConfig
 from mapping.bundle import load_bundle
 from mapping.grid import Label
-from pipelines.mapbuild.rrd import write_build_rrd
+from pipelines.mapbuild.stages.rrd import write_build_rrd
 from pipelines.viz.rerun_world import CUTAWAY_ABOVE_FLOOR_M
 from tests.viz.rrd import archetypes, blueprint_views, component_values, logged_at, view_entities
 

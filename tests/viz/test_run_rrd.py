@@ -96,7 +96,7 @@ def test_blueprint_is_saved_and_names_existing_entities(docked_run):
 
 def test_logging_off_computes_no_belief(tiny_scene, tiny_bundle, monkeypatch):
     """With the do-nothing logger the episode never asks the policy for its belief."""
-    from pipelines.episode import policies
+    from pipelines.methods import search_then_dock as policies
 
     calls = []
     original = policies.SearchThenDock.belief

@@ -13,7 +13,7 @@ empty". Specs:
     exactly ``round(R * N)`` of them are removed and exactly ``round(Q * N)`` boxes of other
     instances (AVD's id 0, "background", excluded) are relabelled as the target, both subsets
     drawn once per (scene, target, seed), so every episode of a target sees the same noisy scene
-    (`pipelines.episode.detectors.ground_truth.draw_noisy_scene`). ``model=per-box``: each of the
+    (`pipelines.episode.detectors.noisy.draw_noisy_scene`). ``model=per-box``: each of the
     target's boxes is dropped with probability R and each other instance's box relabelled with
     probability Q, independently, with the draws fixed per frame for a seed: frame ``f`` uses
     ``numpy.random.default_rng([S, crc32(f)])`` and one uniform number per box of the frame in
@@ -37,7 +37,8 @@ Bad specs, files and models raise `PompError` subclasses with one line naming wh
 from __future__ import annotations
 
 from pipelines.episode.detectors.base import Detection, Detector
-from pipelines.episode.detectors.ground_truth import NOISE_MODELS, GroundTruthDetector, NoisyDetector, PerBoxNoisyDetector
+from pipelines.episode.detectors.ground_truth import GroundTruthDetector
+from pipelines.episode.detectors.noisy import NOISE_MODELS, NoisyDetector, PerBoxNoisyDetector
 from pipelines.episode.detectors.parse import DETECTOR_KINDS, parse_detector
 from pipelines.episode.detectors.precomputed import FileDetector, load_detections_file
 from pipelines.episode.detectors.torchscript import TorchScriptDetector, default_cache_dir

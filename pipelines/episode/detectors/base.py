@@ -10,7 +10,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from mapping.avd_files import Box
-from mapping.errors import DataError
+from common.errors import DataError
 
 #: AVD's instance id of "background": never relabelled as a false positive.
 BACKGROUND_ID = 0

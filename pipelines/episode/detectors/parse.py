@@ -11,10 +11,11 @@ from typing import Any
 
 from mapping.avd import AvdScene
 from mapping.bundle import sha256_file
-from mapping.config import canonical_json
-from mapping.errors import ConfigError, DataError
+from common.config import canonical_json
+from common.errors import ConfigError, DataError
 from pipelines.episode.detectors.base import Detector
-from pipelines.episode.detectors.ground_truth import NOISE_MODELS, GroundTruthDetector, NoisyDetector, PerBoxNoisyDetector
+from pipelines.episode.detectors.ground_truth import GroundTruthDetector
+from pipelines.episode.detectors.noisy import NOISE_MODELS, NoisyDetector, PerBoxNoisyDetector
 from pipelines.episode.detectors.precomputed import FileDetector, load_detections_file
 from pipelines.episode.detectors.torchscript import TorchScriptDetector
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from mapping.avd import AvdScene
-from mapping.errors import DataError
+from common.errors import DataError
 from pipelines.episode.detectors.base import Detection, check_rows, rows_to_detections
 
 

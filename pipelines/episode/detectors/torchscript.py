@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.atomic import atomic_write_text
+from common.atomic import atomic_write_text
 from mapping.avd import AvdScene
 from mapping.bundle import sha256_file
-from mapping.config import canonical_json
-from mapping.errors import ConfigError, DataError
+from common.config import canonical_json
+from common.errors import ConfigError, DataError
 from pipelines.episode.detectors.base import Detection, check_rows, rows_to_detections
 
 #: How a frame becomes the model's input (`TorchScriptDetector._run`); part of the cache key, so

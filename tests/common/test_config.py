@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from mapping.config import canonical_json, config_hash, load_config, to_dict
-from mapping.errors import ConfigError
+from common.config import canonical_json, config_hash, load_config, to_dict
+from common.errors import ConfigError
 
 
 @dataclass(frozen=True)

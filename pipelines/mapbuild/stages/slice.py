@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from mapping.atomic import atomic_path
+from common.atomic import atomic_path
 from mapping.build_config import PosegraphSliceConfig, SliceConfig
 from mapping.bundle import FILES
-from mapping.config import to_dict
+from common.config import to_dict
 from pipelines.mapbuild.cache import StageKey
 
 NAME = "slice"

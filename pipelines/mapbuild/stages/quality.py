@@ -14,11 +14,11 @@ from typing import Any
 
 from mapping.build_config import SliceConfig, VisibilityConfig
 from mapping.bundle import FILES, sha256_file
-from mapping.config import to_dict
+from common.config import to_dict
 from mapping.grid import LabelledGrid
 from mapping.posegraph import PoseGraph
 from mapping.visibility import VisibilityCache
-from pipelines.mapbuild import visibility
+from pipelines.mapbuild.stages import visibility
 from pipelines.mapbuild.cache import StageKey
 
 NAME = "quality"
@@ -61,7 +61,7 @@ def run(config: QualityConfig, inputs: QualityInputs, out_dir: Path) -> dict[str
     """Metrics of the bundle's grid and visibility against the true grid (floats to 6 decimals)."""
     from mapping.quality import grid_metrics, visibility_metrics
     from mapping.synthetic.truth import true_grid
-    from mapping.visibility_compute import compute_visibility
+    from mapping.line_of_sight import compute_visibility
 
     sc, vc = config.slice, config.visibility
     truth = true_grid(inputs.truth_path, sc.band_m, sc.cell_size_m, sc.footprint_radius_m)

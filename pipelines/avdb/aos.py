@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mapping.errors import DataError
-from pipelines.benchmark.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, read_benchmark_files
+from common.errors import DataError
+from pipelines.avdb.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, read_benchmark_files
 
 #: AVD's action ids of the AOS format.
 AOS_ACTIONS = ("forward", "backward", "rotate_cw", "rotate_ccw")

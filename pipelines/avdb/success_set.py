@@ -6,7 +6,7 @@ Success in the AVD benchmark means the final pose is one of the target's success
 *destination pose*, `docking.destination`, where the agent decides to stop).
 
 - When the scene has AVD's ``AVDB/destination_images.json`` (the full AVD download and synthetic
-  scenes; `pipelines.benchmark.files`), it is read: a target standing for several instance ids (an
+  scenes; `pipelines.avdb.files`), it is read: a target standing for several instance ids (an
   EAT equivalence group) gets the union of its instances' lists.
 - Otherwise (the real scenes in ../shared/avd) the set is derived by a rule that follows AVD's
   idea, "the target's box is large and near the image centre", configured by
@@ -19,7 +19,7 @@ Success in the AVD benchmark means the final pose is one of the target's success
   (``n_images=5``, no filters) is what AVD's own environment used before the benchmark files
   shipped: the 5 images with the largest box of the target.
 
-Shortest path lengths, in moves like `pipelines.benchmark.metrics`'s path length, two of them as in
+Shortest path lengths, in moves like `pipelines.avdb.metrics`'s path length, two of them as in
 AVD's ``shortest_path_lengths.json``: to the nearest success-set image, and to the *closest* one
 (the success-set image whose camera centre is nearest the start's in x-y, to the millimetre, ties
 by name; our reading of AVD's second number). Where the scene's ``shortest_path_lengths.json`` lists the start,
@@ -37,9 +37,9 @@ import numpy as np
 
 from docking.path import UNREACHABLE, MoveGraph
 from mapping.avd import AvdScene
-from mapping.errors import DataError
+from common.errors import DataError
 from mapping.posegraph import POMP_ACTIONS, PoseGraph
-from pipelines.benchmark.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, BenchmarkFiles, scene_benchmark_files
+from pipelines.avdb.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, BenchmarkFiles, scene_benchmark_files
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ Definitions follow AVD's evaluator (``AOS_eval.py`` of AVDB_evaluation; units: m
   blocked move (AVD's empty move pointer: the agent stays) still counts as a move.
 - ``path_length``: actions taken = ``len(trajectory) - 1`` (the length of the path AVD replays).
 - ``shortest_path_length``: fewest moves from the start to the nearest image of the success set;
-  ``closest_path_length``: to the closest one (`pipelines.benchmark.success_set.shortest_paths`:
+  ``closest_path_length``: to the closest one (`pipelines.avdb.success_set.shortest_paths`:
   AVD's ``shortest_path_lengths.json`` where it lists the start, else breadth-first); -1 if none
   is reachable.
 - ``success``: the *avdb* criterion, AVD's: the final image is in the success set.

@@ -1,5 +1,5 @@
 """``pomp`` and ``partial-pomp`` with the false-positive handling (``verification.enabled``, the
-default): `VerifiedSearchThenDock`, the `pipelines.episode.policies.SearchThenDock` that takes a
+default): `VerifiedSearchThenDock`, the `pipelines.methods.search_then_dock.SearchThenDock` that takes a
 detection as evidence for a target hypothesis (`planning.hypotheses`) and stops only where one is
 confirmed; the rule is `planning.config.VerificationConfig`'s.
 """
@@ -11,12 +11,13 @@ from collections.abc import Callable
 import numpy as np
 
 from docking.destination import target_column
-from docking.localise import bearing_ray_world, box_corners
+from docking.estimates import bearing_ray_world, box_corners
 from docking.localiser import TargetLocaliser
 from docking.view_check import project_point
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
-from pipelines.episode.policies import STOP, Decision, SearchThenDock
+from pipelines.episode.policy import STOP, Decision
+from pipelines.methods.search_then_dock import SearchThenDock
 from planning.hypotheses import Hypotheses, Hypothesis, Probe
 
 

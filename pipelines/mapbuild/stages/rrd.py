@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from mapping.atomic import atomic_path
+from common.atomic import atomic_path
 from mapping.avd import AvdScene
 from mapping.build_config import RrdConfig
 from mapping.bundle import FILES, load_cameras_npz
-from mapping.config import to_dict
+from common.config import to_dict
 from mapping.grid import LabelledGrid
 from mapping.posegraph import PoseGraph
 from mapping.visibility import VisibilityCache

@@ -142,7 +142,7 @@ def frame_slicer(bundle, depth_of: Callable[[str], np.ndarray | None]) -> Callab
     slice config, floor, and the reconstruction's depth range (`mapping.bundle.MapBundle`;
     `depth_of`: image name → depth metres or None). A pose without a depth frame observes nothing."""
     from mapping.build_config import ReconstructConfig
-    from mapping.config import from_dict
+    from common.config import from_dict
 
     cfg = from_dict(SliceConfig, bundle.config.get("slice", {}), "slice.")
     rec = from_dict(ReconstructConfig, bundle.config.get("reconstruct", {}), "reconstruct.")

@@ -8,6 +8,7 @@ as canonical JSON (sorted keys) beside the artefact it produced, and its hash ke
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import hashlib
@@ -15,10 +16,11 @@ import json
 import tomllib
 import types
 import typing
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from mapping.errors import ConfigError
+from common.errors import ConfigError
 
 T = TypeVar("T")
 
@@ -135,19 +137,23 @@ def _all_keys(cls: type, prefix: str = "") -> list[str]:
     return keys
 
 
-def load_config(cls: type[T], file: str | Path | None = None, overrides: tuple[str, ...] | list[str] = ()) -> T:
-    """Defaults of `cls`, updated by a TOML `file`, then by ``dotted.key=value`` overrides."""
-    data: dict[str, Any] = {}
-    if file is not None:
-        path = Path(file)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: config file not found") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{path}: cannot read the config file ({getattr(exc, 'strerror', None) or exc})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+def read_toml(file: str | Path) -> dict[str, Any]:
+    """A user's TOML config file as data; a one-line `ConfigError` when it cannot be read."""
+    path = Path(file)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the config file ({getattr(exc, 'strerror', None) or exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+
+
+def from_data(cls: type[T], data: dict[str, Any], overrides: Sequence[str] = ()) -> T:
+    """Config `cls` from (partial) `data`, then ``dotted.key=value`` overrides; unknown keys raise
+    `ConfigError` naming the nearest valid key."""
+    data = copy.deepcopy(data)  # overrides write into it
     valid = _all_keys(cls)
     for text in overrides:
         parts, value = _parse_override(text)
@@ -158,3 +164,70 @@ def load_config(cls: type[T], file: str | Path | None = None, overrides: tuple[s
             node = node.setdefault(p, {})
         node[parts[-1]] = value
     return from_dict(cls, data)
+
+
+def load_config(cls: type[T], file: str | Path | None = None, overrides: Sequence[str] = ()) -> T:
+    """Defaults of `cls`, updated by a TOML `file`, then by ``dotted.key=value`` overrides."""
+    return from_data(cls, read_toml(file) if file is not None else {}, overrides)
+
+def _render(value: Any) -> str:
+    """A leaf value as ``--set`` text reads it back (TOML: true/false, numbers, [lists]; bare words)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "none"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(json.dumps(v) if isinstance(v, str) else _render(v) for v in value) + "]"
+    return str(value) if isinstance(value, str) else repr(value)
+
+
+def leaves(cfg: Any, prefix: str = "") -> list[tuple[str, Any]]:
+    """``(dotted key, value)`` of every leaf setting of a config dataclass, in field order."""
+    out: list[tuple[str, Any]] = []
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            out += leaves(value, f"{prefix}{f.name}.")
+        else:
+            out.append((prefix + f.name, value))
+    return out
+
+
+def changed_settings(cfg: Any) -> tuple[str, ...]:
+    """``dotted.key=value`` of every leaf of `cfg` that differs from its class's default, in field
+    order: the overrides that rebuild `cfg` from the defaults (`load_config(type(cfg), None, ...)`)."""
+    default = dict(leaves(type(cfg)()))
+    return tuple(f"{k}={_render(v)}" for k, v in leaves(cfg) if v != default[k])
+
+
+def translate_overrides(overrides: Sequence[str], groups: Sequence[str], legacy: Callable[[str, str], list[str] | None]) -> tuple[list[str], list[str]]:
+    """``GROUP.KEY=VALUE`` texts for a command whose config tree has `groups`, and the notices of
+    the old forms met: a text whose head is not a group is handed to `legacy(key, raw value)`,
+    which returns its new texts (None: not an old form, left for the nearest-key error)."""
+    new, notices = [], []
+    for text in overrides:
+        key, eq, raw = text.partition("=")
+        head = key.strip().split(".")[0]
+        if not eq or head in groups:
+            new.append(text)
+            continue
+        translated = legacy(key.strip(), raw)
+        if translated is None:
+            new.append(text)
+            continue
+        new += translated
+        notices.append(f"--set {text}: an old form; use --set {' '.join(translated) or '(nothing)'}" if translated else f"--set {text}: an old form, nothing to set")
+    return new, notices
+
+
+def override_list(raw: str, where: str) -> list[str]:
+    """The strings of an old ``NAME_overrides=[...]`` value (a TOML array of ``key=value`` strings)."""
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        raise ConfigError(f"{where}: expected a list of \"key=value\" strings, got {raw!r}") from None
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{where}: expected a list of \"key=value\" strings, got {raw!r}")
+    return value

@@ -3,7 +3,7 @@ validated reader.
 
 The full AVD download ships them per scene; synthetic scenes write the same files
 (`mapping.synthetic.benchmark_files`); the real metadata here has none, and then the derived
-success-set rule and sampled starts apply (`pipelines.benchmark.success_set`,
+success-set rule and sampled starts apply (`pipelines.avdb.success_set`,
 `pipelines.evaluation.protocols`). Keys are AVD instance ids as strings:
 
 - ``destination_images.json``: ``{"<id>": [image names]}``, the success set per instance;
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mapping.errors import DataError
-from mapping.json_files import read_json_object
+from common.errors import DataError
+from common.json_files import read_json_object
 
 BENCHMARK_DIR = "AVDB"
 DESTINATIONS = "destination_images.json"

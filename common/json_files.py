@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from mapping.errors import PompError
+from common.errors import PompError
 
 
 def read_json_object(path: str | Path, error: type[PompError], what: str) -> dict[str, Any] | None:

@@ -11,11 +11,11 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from mapping.atomic import atomic_path
+from common.atomic import atomic_path
 from mapping.avd import AvdScene
 from mapping.build_config import ReconstructConfig
 from mapping.bundle import FILES
-from mapping.config import to_dict
+from common.config import to_dict
 from pipelines.mapbuild.cache import StageKey
 from pipelines.mapbuild.progress import Progress, no_progress
 

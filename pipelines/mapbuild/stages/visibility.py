@@ -14,10 +14,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mapping.atomic import atomic_path
+from common.atomic import atomic_path
 from mapping.build_config import VisibilityConfig
 from mapping.bundle import FILES
-from mapping.config import to_dict
+from common.config import to_dict
 from mapping.grid import LabelledGrid
 from mapping.posegraph import PoseGraph
 from pipelines.mapbuild.cache import StageKey
@@ -55,7 +55,7 @@ def cache_key(config: VisibilityConfig, inputs: VisibilityInputs) -> StageKey:
 
 def run(config: VisibilityConfig, inputs: VisibilityInputs, out_dir: Path) -> dict[str, Any]:
     """Write ``visibility.npz`` (atomically); the stage's info (device, non-zeros, compute time)."""
-    from mapping.visibility_compute import compute_visibility, resolve_device
+    from mapping.line_of_sight import compute_visibility, resolve_device
 
     graph = inputs.graph
     hfov = resolved_hfov_rad(config, inputs.camera_hfov_rad)

@@ -14,11 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from mapping.atomic import atomic_path
+from common.atomic import atomic_path
 from mapping.avd import AvdScene
 from mapping.avd_files import metadata_files
 from mapping.bundle import FILES, save_cameras_npz, sha256_file
-from mapping.config import to_dict
+from common.config import to_dict
 from mapping.posegraph import PoseGraph
 from pipelines.mapbuild.cache import StageKey
 

@@ -8,8 +8,8 @@ import shutil
 from pathlib import Path
 from typing import Iterator
 
-from mapping.atomic import TMP_PREFIX
-from mapping.errors import PompError
+from common.atomic import TMP_PREFIX
+from common.errors import PompError
 
 
 class OutputError(PompError):
