@@ -83,9 +83,7 @@ def backproject_box(
     zz = z[rows, cols]
     u = cols + c0
     v = rows + r0
-    x = (u - intrinsics.cx) / intrinsics.fx * zz
-    y = (v - intrinsics.cy) / intrinsics.fy * zz
-    return np.stack([x, y, zz], axis=1)
+    return intrinsics.back_project(u, v, zz)
 
 
 def _core_box(box: Any, margin: float) -> tuple[float, float, float, float]:
@@ -214,7 +212,7 @@ def bearing_ray_world(box: Any, intrinsics: CameraIntrinsics, T_world_cam: np.nd
     """World float64 (3,) unit direction of the ray through the box centre."""
     xmin, ymin, xmax, ymax = box_corners(box)
     u, v = (xmin + xmax) / 2.0, (ymin + ymax) / 2.0
-    d_cam = np.array([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, 1.0])
+    d_cam = intrinsics.back_project(u, v, 1.0)
     d = np.asarray(T_world_cam, dtype=np.float64)[:3, :3] @ d_cam
     return d / np.linalg.norm(d)
 

@@ -31,7 +31,8 @@ def project_point(xyz_world: np.ndarray, T_world_cam: np.ndarray, intrinsics: Ca
     p = R.T @ (np.asarray(xyz_world, dtype=np.float64) - t)
     if p[2] <= 1e-9:
         return float("nan"), float("nan"), float(p[2])
-    return intrinsics.fx * p[0] / p[2] + intrinsics.cx, intrinsics.fy * p[1] / p[2] + intrinsics.cy, float(p[2])
+    u, v = intrinsics.project(p)
+    return u, v, float(p[2])
 
 
 #: `depth_view_states`' answers.

@@ -64,9 +64,7 @@ def frame_mesh(
     z = depth[::stride, ::stride]
     rr, cc = np.meshgrid(np.arange(0, h, stride), np.arange(0, w, stride), indexing="ij")
     valid = np.isfinite(z) & (z >= depth_range_m[0]) & (z <= depth_range_m[1])
-    x = (cc - intrinsics.cx) / intrinsics.fx * z
-    y = (rr - intrinsics.cy) / intrinsics.fy * z
-    cam = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    cam = intrinsics.back_project(cc, rr, z).reshape(-1, 3)
     T = np.asarray(T_world_cam, dtype=np.float64)
     world = np.where(valid.reshape(-1, 1), cam, 0.0) @ T[:3, :3].T + T[:3, 3]
     idx = np.arange(z.size).reshape(z.shape)

@@ -55,6 +55,17 @@ class CameraIntrinsics:
         """Full vertical field of view, radians."""
         return 2.0 * math.atan2(self.height / 2.0, self.fy)
 
+    def back_project(self, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """float64 (..., 3) camera-frame points (x right, y down, z forward; metres) of pixels
+        (`u`, `v`) at z-depth `z` (metres): ``((u - cx) / fx * z, (v - cy) / fy * z, z)``. The one
+        pinhole back-projection of the project (`project` is its inverse); ``z = 1`` gives a ray."""
+        u, v, z = np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64), np.asarray(z, dtype=np.float64)
+        return np.stack([(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z], axis=-1)
+
+    def project(self, p_cam: np.ndarray) -> tuple[float, float]:
+        """Pixel (u, v) of a camera-frame (3,) point in front of the camera (z > 0, metres)."""
+        return self.fx * p_cam[0] / p_cam[2] + self.cx, self.fy * p_cam[1] / p_cam[2] + self.cy
+
     def scaled_to(self, width: int, height: int, convention: ScalingConvention = "proportional") -> "CameraIntrinsics":
         """These intrinsics for a `width` x `height` image of the same view, by `convention`."""
         sx, sy = width / self.width, height / self.height

@@ -186,7 +186,7 @@ def seen_box(scene: AvdScene, idx: list[int], depth_range_m: tuple[float, float]
         if not ok.any():
             continue
         z, u, v = z[ok], u[ok] + 0.5, v[ok] + 0.5
-        cam = np.stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z], axis=1)
+        cam = k.back_project(u, v, z)
         world = cam @ im.T_world_cam[:3, :3].T + im.T_world_cam[:3, 3]
         lo, hi = np.minimum(lo, world.min(0)), np.maximum(hi, world.max(0))
         seen = True

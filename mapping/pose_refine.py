@@ -87,6 +87,8 @@ def frame_points_world(depth_mm: np.ndarray, fx: float, fy: float, cx: float, cy
     v, u = np.nonzero(sub)
     z = sub[v, u].astype(np.float64) / DEPTH_UNITS_PER_M
     u, v = u * step, v * step
+    # `CameraIntrinsics.back_project`'s pinhole model, with its operations in this order (the refined
+    # poses of existing bundles depend on the last bit of these points)
     cam = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
     return cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
 
