@@ -21,7 +21,7 @@ reconstructed grid buys). Per bundle:
 - POMP under the ``avdb`` protocol with the gt detector: ``pomp-eval BUNDLE --protocol avdb
   --methods pomp [--episodes N]`` (default: every AVDB start, 10 per target), SR / APL / ASPPL
   from its results.json; for the two rgbd bundles also with docking's depth view check off
-  (``--set 'docking_overrides=["view_check_radius_m=0"]'``: the rows ``... no view check``).
+  (``--set docking.view_check_radius_m=0``: the rows ``... no view check``).
 
 A table per preset is printed; the last line is one JSON object with every figure.
 """
@@ -136,7 +136,7 @@ def localisation_errors(scene_dir: Path, bundle_dir: Path) -> dict:
 
 
 #: pomp-eval's override that turns docking's depth view check off (no pose is near enough to check).
-NO_VIEW_CHECK = 'docking_overrides=["view_check_radius_m=0"]'
+NO_VIEW_CHECK = "docking.view_check_radius_m=0"
 
 
 def pomp_eval(bundle: Path, report: Path, episodes: int, seed: int, workers: int, overrides: tuple[str, ...] = ()) -> dict:

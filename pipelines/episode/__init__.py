@@ -1,1 +1,3 @@
-"""One search episode: its spec and result, the runner, the per-method policies, detectors and target names."""
+"""One search episode: its spec and result (`spec`), its resolved settings (`settings`), the
+runner (`runner`), the policy interface (`policy`) and the method registry (`registry`; the
+methods themselves are `pipelines.methods`), detectors and target names."""
