@@ -10,13 +10,11 @@ demo: setup
 test: setup
 	.venv/bin/python -m pytest -n 2 -q
 
-# The bench extra brings pomdp-py, the planner benchmark's comparison.
+# The bench extra brings pomdp-py, the planner benchmark's comparison. Headline ratios first
+# (benchmarks/run_all.py); `make bench BENCH_ARGS=--hd` adds the 1920x1080 build.
 bench: setup
 	.venv/bin/python -m pip install -q -e ".[dev,bench]"
-	.venv/bin/python benchmarks/planner.py
-	.venv/bin/python benchmarks/build_map.py
-	.venv/bin/python benchmarks/eval.py
-	.venv/bin/python benchmarks/online.py
+	.venv/bin/python benchmarks/run_all.py $(BENCH_ARGS)
 
 # What a person sees: each demo recording served by Rerun's web viewer, screenshotted by headless
 # Chromium (installed here with apt-get if missing) into out/viewer_check/ and checked. Run

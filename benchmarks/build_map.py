@@ -2,14 +2,14 @@
 VoxelBlockGrid integration of the same frames, run side by side on the same machine.
 
     .venv/bin/python benchmarks/build_map.py [--workdir out/bench_build_map] [--preset easy]
-        [--width 640 --height 360] [--hd-preset easy] [--no-hd]
+        [--width 640 --height 360] [--sensor ideal|kinect] [--hd [--hd-preset easy]]
 
 Run 1: a synthetic scene of AVD size (preset ``easy``: 924 frames) at ``--width x --height``.
-Run 2 (unless ``--no-hd``): 1920x1080 frames like AVD, on preset ``--hd-preset`` (``easy``: the
+Run 2 (with ``--hd``): 1920x1080 frames like AVD, on preset ``--hd-preset`` (``easy``: the
 same AVD-size scene; rendering it at 1080p takes ~20 min the first time, then the scene is reused
 from the workdir; ``--hd-preset tiny`` gives a quick 192-frame run). "Bare integration" reads each frame's depth and colour
 with ``o3d.t.io.read_image`` and integrates it with the build's voxel size, truncation, depth range
-and block count, nothing else. The last line printed is one JSON object.
+and block count, with the poses the build integrated (the refined ones), nothing else. The last line printed is one JSON object.
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def bare_integration(scene_dir: Path, names: list[str], cfg) -> float:
+def bare_integration(scene_dir: Path, names: list[str], cfg, T_world_cam: dict[str, np.ndarray] | None = None) -> float:
+    """Seconds to integrate the frames `names` with Open3D alone; `T_world_cam`: the poses the build
+    integrated them with (refined ones), else the scene's."""
     import open3d as o3d
     import open3d.core as o3c
 
@@ -51,8 +53,14 @@ def bare_integration(scene_dir: Path, names: list[str], cfg) -> float:
     for i in idx:
         im = scene.images[i]
         depth = o3d.t.io.read_image(str(scene.depth_path(im.name)))
-        ext = o3c.Tensor(np.linalg.inv(im.T_world_cam), o3c.float64)
-        coords = vbg.compute_unique_block_coordinates(depth, K, ext, 1000.0, cfg.depth_max_m, trunc)
+        pose = im.T_world_cam if T_world_cam is None else T_world_cam[im.name]
+        ext = o3c.Tensor(np.linalg.inv(pose), o3c.float64)
+        try:
+            coords = vbg.compute_unique_block_coordinates(depth, K, ext, 1000.0, cfg.depth_max_m, trunc)
+        except RuntimeError as exc:  # a frame with no valid depth in range touches no block (the build skips it too)
+            if "No block is touched" not in str(exc):
+                raise
+            continue
         if colour:
             rgb = o3d.t.io.read_image(str(scene.rgb_path(im.name)))  # uint8 with uint16 depth: supported
             vbg.integrate(coords, depth, rgb, K, K, ext, 1000.0, cfg.depth_max_m, trunc)
@@ -62,26 +70,31 @@ def bare_integration(scene_dir: Path, names: list[str], cfg) -> float:
     return time.perf_counter() - t0
 
 
-def one_run(workdir: Path, preset: str, width: int, height: int) -> dict:
+def one_run(workdir: Path, preset: str, width: int, height: int, sensor: str = "ideal") -> dict:
     from mapping.build_config import BuildConfig
     from mapping.synthetic import make_scene
     from pipelines.mapbuild.orchestrator import build_map
 
-    scene_dir = workdir / f"{preset}_{width}x{height}"
+    tag = f"{preset}_{width}x{height}" + ("" if sensor == "ideal" else f"_{sensor}")
+    scene_dir = workdir / tag
     if not (scene_dir / "annotations.json").is_file():
         t = time.perf_counter()
-        print(make_scene(scene_dir, preset, seed=0, width=width, height=height, force=True).line(), f"(rendered in {time.perf_counter() - t:.0f} s)", flush=True)
+        made = make_scene(scene_dir, preset, seed=0, width=width, height=height, force=True, sensor=sensor)
+        print(made.line(), f"(rendered in {time.perf_counter() - t:.0f} s)", flush=True)
     cfg = BuildConfig()
     t = time.perf_counter()
-    report = build_map(scene_dir, workdir / f"bundle_{preset}_{width}x{height}", cfg, force=True, rrd=True)
+    report = build_map(scene_dir, workdir / f"bundle_{tag}", cfg, force=True, rrd=True)
     build_s = time.perf_counter() - t
     m = report.bundle.manifest
     names = list(m["stages"]["reconstruct"]["info"].get("frames_integrated_names", [])) or _integrated(scene_dir, cfg)
-    bare_s = bare_integration(scene_dir, names, cfg.reconstruct)
+    graph = report.bundle.pose_graph
+    used = {n: report.bundle.camera_poses[graph.index_of(n)] for n in names}  # the build's (refined) poses
+    bare_s = bare_integration(scene_dir, names, cfg.reconstruct, used)
     stage_s = {s.name: round(s.seconds, 3) for s in report.stages}
     vinfo = m["stages"]["visibility"]["info"]
     out = {
         "preset": preset,
+        "sensor": sensor,
         "image_size": [width, height],
         "frames": report.bundle.pose_graph.n_poses,
         "frames_integrated": m["stages"]["reconstruct"]["info"]["frames_integrated"],
@@ -112,13 +125,15 @@ def main() -> None:
     ap.add_argument("--preset", default="easy")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=360)
+    ap.add_argument("--sensor", choices=("ideal", "kinect"), default="ideal", help="the synthetic scene's depth sensor (kinect: Kinect v2 artefacts, COLMAP-like pose errors)")
+    ap.add_argument("--hd", action="store_true", help="also a 1920x1080 run (rendering it takes ~20 min the first time)")
     ap.add_argument("--hd-preset", default="easy")
-    ap.add_argument("--no-hd", action="store_true")
+    ap.add_argument("--no-hd", action="store_true", help="(the default; kept for old command lines)")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
-    runs = [one_run(args.workdir, args.preset, args.width, args.height)]
-    if not args.no_hd:
-        runs.append(one_run(args.workdir, args.hd_preset, 1920, 1080))
+    runs = [one_run(args.workdir, args.preset, args.width, args.height, args.sensor)]
+    if args.hd and not args.no_hd:
+        runs.append(one_run(args.workdir, args.hd_preset, 1920, 1080, args.sensor))
     main_run = runs[0]
     print(json.dumps({**main_run, "runs": runs}))
 

@@ -4,7 +4,8 @@ episodes; ``pomp`` (the full map) on the same episodes alongside.
 
     .venv/bin/python benchmarks/online.py [--episodes 12] [--work out/bench_eval]
 
-Builds the pose-graph bundle of Home_003_2 from the real AVD metadata (``POMP_AVD_ROOT``) once under
+Builds the pose-graph bundle of Home_003_2 from the real AVD metadata (``POMP_AVD_ROOT``; without
+it a synthetic hard scene, `_bench_scene`) once under
 ``--work`` (the same place as benchmarks/eval.py), warms the JIT caches with one episode, then plays
 a seeded sample of the EAT list with each method in this process. A ``pomp-online`` step's time is
 its `Decision.planning_seconds`: the map update and belief update of the frame that led to the
@@ -25,8 +26,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-SCENE = "Home_003_2"
-
 
 def step_times(episodes, bundle: str, method: str) -> tuple[list[float], int]:
     """Search-step planning times (seconds) over the episodes, and their successes."""
@@ -42,7 +41,8 @@ def step_times(episodes, bundle: str, method: str) -> tuple[list[float], int]:
 
 
 def main() -> None:
-    from mapping.datasets import default_avd_root
+    from _bench_scene import bench_bundle
+
     from mapping.bundle import load_bundle
     from pipelines.evaluation.protocols import protocol_episodes, sample_episodes, scene_info
 
@@ -52,16 +52,13 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
-    bundle = args.work / "bundles" / SCENE
-    if not (bundle / "manifest.json").is_file():
-        from pipelines.mapbuild.orchestrator import build_map
-
-        build_map(default_avd_root() / SCENE, bundle, source="posegraph", rrd=False)
+    scene = bench_bundle(args.work)
+    bundle = scene.path
     info = scene_info(bundle)
-    episodes = sample_episodes(protocol_episodes("eat", info), args.episodes, args.seed)
+    episodes = sample_episodes(protocol_episodes(scene.protocol, info), args.episodes, args.seed)
     n_poses = load_bundle(bundle).pose_graph.n_poses
     step_times(episodes[:1], info.bundle_dir, "pomp-online")  # JIT caches
-    out = {"scene": SCENE, "n_poses": n_poses, "episodes": len(episodes), "simulations": 1024}
+    out = {"scene": info.scene, "scene_source": scene.description, "n_poses": n_poses, "episodes": len(episodes), "simulations": 1024}
     for method in ("pomp", "pomp-online"):
         t0 = time.perf_counter()
         times, wins = step_times(episodes, info.bundle_dir, method)

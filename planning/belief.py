@@ -71,7 +71,7 @@ class CategoricalBelief:
         detector error rate raised to at least `recovery_error_probability`.
         """
         self.history.append((int(pose), int(observation)))
-        b = self.probs * self.likelihood(pose, observation, self.miss, self.false_positive)
+        b = self._conditioned(self.probs, pose, observation)
         total = b.sum()
         if total > 1e-300:
             self.probs = b / total
@@ -79,6 +79,18 @@ class CategoricalBelief:
         self.recovered = True
         self.probs = self._recompute(max(self.miss, self.recovery_error), max(self.false_positive, self.recovery_error))
         return True
+
+    def _conditioned(self, probs: np.ndarray, pose: int, observation: int) -> np.ndarray:
+        """``probs * likelihood(pose, observation, miss, false_positive)`` without building the
+        likelihood: the same products (a column outside the pose's view times the false-positive
+        term, a seen one times the detection term), so the same bits, in one pass over the columns
+        plus one over the seen ones (the update is a few per cent of a planning step)."""
+        seen = self.visibility.seen_from(pose)
+        fp = self.false_positive
+        unseen = fp if observation else 1.0 - fp
+        b = probs * unseen if unseen != 1.0 else probs.copy()
+        b[seen] = probs[seen] * ((1.0 - self.miss) if observation else self.miss)
+        return b
 
     def retract(self, poses: "set[int] | frozenset[int]") -> None:
         """Take back the detections (observation 1) made at `poses`: the posterior becomes the

@@ -13,8 +13,10 @@ column:
 
 The root is always vnode ROOT. The arrays are sized ahead of each batch of simulations (one
 simulation adds at most one history node and one expansion), so the compiled search loop never
-allocates. Reusing the subtree after the real (a, o) copies it into fresh arrays, hao becoming the
-new root.
+allocates. Reusing the subtree after the real (a, o) copies it into a second set of arrays of the
+same capacity, hao becoming the new root; the two sets then swap, so a step allocates nothing
+(entries beyond the nodes in use are never read before the search writes them: a new history node
+and an expansion initialise their entries).
 
 Observations are small integers (``0 <= o < model.n_obs``), which all models here have; a model
 with a large observation space would need a hashed child table instead.
@@ -73,6 +75,7 @@ class SearchTree:
     def reset(self) -> None:
         """Empty the tree: only the root, not expanded."""
         self._alloc(INITIAL_CAPACITY)
+        self._spare: tuple[np.ndarray, ...] | None = None  # the other set of arrays, for `reroot`
         self.sizes = np.zeros(2, dtype=np.int64)
         self.sizes[N_VNODES] = 1
         self.v_count[ROOT] = 0
@@ -125,9 +128,14 @@ class SearchTree:
         child = int(self.q_child[child_slot(q, self.n_obs, int(observation))])
         if child == NO_CHILD or self.v_first_q[child] == UNEXPANDED:
             return False
-        old = self.arrays()
-        self._alloc(self.v_count.shape[0])
-        _compact(child, self.n_actions, self.n_obs, *old[:5], *self.arrays())
+        old = self.arrays()[:5]
+        spare = self._spare
+        if spare is None or spare[0].shape[0] != old[0].shape[0]:
+            self._alloc(old[0].shape[0])
+        else:
+            self.v_count, self.v_first_q, self.q_count, self.q_value, self.q_child = spare
+        _compact(child, self.n_actions, self.n_obs, *old, *self.arrays())
+        self._spare = old
         return True
 
 
