@@ -75,6 +75,15 @@ def timed_runner(spec):
     return result
 
 
+def _warm_up(spec) -> None:
+    from pipelines.evaluation.evaluate import default_runner
+
+    default_runner.warm_up(spec)
+
+
+timed_runner.warm_up = _warm_up  # as default_runner's: the executor warms this process before forking
+
+
 def first_and_median(path: Path) -> tuple[float, float]:
     """(mean over workers of their first episode's seconds, median episode seconds) of a timings file."""
     import numpy as np

@@ -47,7 +47,7 @@ def _no_map() -> None:
 
 def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
     """Run one episode; deterministic for a spec. `logger` is a `pipelines.viz.rerun_run` logger."""
-    from pipelines.viz.rerun_run import NullRunLogger
+    from pipelines.viz.null_logger import NullRunLogger
 
     log = logger or NullRunLogger()
     t0 = time.perf_counter()

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,18 @@ def default_runner(spec: EpisodeSpec) -> EpisodeResult:
     from pipelines.episode.runner import run_episode
 
     return run_episode(spec)
+
+
+def _warm_up(spec: EpisodeSpec) -> None:
+    """Play `spec` for two moves and drop the result: the episode code imported, the method's
+    compiled kernels loaded and the bundle and scene read, for workers forked from this process
+    (`pipelines.evaluation.executors.warm_up`)."""
+    from pipelines.episode.runner import play_episode
+
+    play_episode(replace(spec, max_steps=min(spec.max_steps, 2)))
+
+
+default_runner.warm_up = _warm_up
 
 
 @dataclass

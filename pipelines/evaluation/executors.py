@@ -5,10 +5,17 @@ a list of specs, and yields results as they finish, in whatever order they finis
 ordering, persistence and progress. Episodes are pure functions of their specs, so which executor
 ran them changes nothing but the wall-clock columns.
 
-- ``local``: `concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start method (a clean
-  interpreter per worker: no inherited numba/threads state; works the same on every OS), specs sent
-  in small chunks so that per-task overhead stays negligible while progress and resume stay fine
-  grained. With one worker the episodes run in this process.
+- ``local``: `concurrent.futures.ProcessPoolExecutor`, specs sent in small chunks so that per-task
+  overhead stays negligible while progress and resume stay fine grained. With one worker the
+  episodes run in this process. With more, workers *start warm* (`warm_start_method`): where the
+  runner has a ``warm_up(spec)`` (`pipelines.evaluation.evaluate.default_runner`: a two-move
+  episode of the spec, its result dropped), this process first warms up on one spec of each method,
+  which imports the episode code, loads numba's compiled kernels and reads the bundles and scenes;
+  on Linux the workers are then forked from it and begin where it stands, so a worker's first
+  episode costs what its tenth does, and the start-up is paid once, not once per worker. Where forking is
+  unsafe (not Linux, or this process has imported torch or open3d, whose OpenMP / TBB thread pools
+  do not survive a fork) the workers are spawned as clean interpreters instead, each paying its
+  own imports and kernel loads.
 - ``ray``: `ray.init(address=...)` (a local Ray with ``num_cpus=workers`` when no address is given),
   one remote task per chunk, results gathered with `ray.wait` as they finish. Ray is an optional
   extra (``pip install pomp-avs[ray]``) and is imported only here.
@@ -32,32 +39,24 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import inspect
 import multiprocessing
 import multiprocessing.connection
 import os
-import select
 import signal
-import socket
-import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from pathlib import Path
 from typing import Any
 
 from common.errors import PompError
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
+from pipelines.evaluation.ray_cluster import _connect_ray, _split_address, _start_reaper, _stop_reaper, check_ray_address  # noqa: F401
 
 Runner = Callable[[EpisodeSpec], EpisodeResult]
 EXECUTORS = ("local", "ray")
-#: Seconds `check_ray_address` waits for the TCP connect, then again for the server's greeting.
-PROBE_TIMEOUT_S = 5.0
 _PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
-#: The HTTP/2 client preface and an empty SETTINGS frame; a gRPC server answers with SETTINGS.
-_H2_GREETING = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
 
 
 class EpisodeFailed(PompError):
@@ -137,6 +136,7 @@ def _worker_init(paths: list[str], parent_pid: int, death_signal: bool) -> None:
         if p not in sys.path:
             sys.path.insert(0, p)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group; the parent stops us
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a forked worker would keep the parent's handler
     if death_signal and sys.platform.startswith("linux"):
         try:
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
@@ -164,8 +164,31 @@ def _kill_workers(pool: ProcessPoolExecutor) -> None:
             proc.kill()
 
 
+#: Modules whose thread pools (OpenMP, TBB) do not survive a fork: with one imported, workers are spawned.
+FORK_UNSAFE_MODULES = ("torch", "open3d")
+
+
+def warm_start_method() -> str:
+    """``fork`` where the workers can start from this (warm) process, else ``spawn`` (see the module)."""
+    if not sys.platform.startswith("linux") or any(m in sys.modules for m in FORK_UNSAFE_MODULES):
+        return "spawn"
+    return "fork"
+
+
+def warm_up(runner: Runner, specs: Sequence[EpisodeSpec]) -> None:
+    """The runner's ``warm_up`` on the first spec of each method, in this process, when it has one
+    and the workers will be forked from here (best effort: a failing warm-up only costs the
+    workers their warm start; the episode itself reports the error)."""
+    warm = getattr(runner, "warm_up", None)
+    if warm is None or warm_start_method() != "fork":
+        return
+    for spec in {s.method: s for s in reversed(specs)}.values():
+        with contextlib.suppress(Exception):
+            warm(spec)
+
+
 def run_local(runner: Runner, specs: Sequence[EpisodeSpec], workers: int, chunk_size: int = 0) -> Iterator[EpisodeResult]:
-    """Run `specs` in `workers` spawned processes (in this process if `workers` is 1)."""
+    """Run `specs` in `workers` processes that start warm (in this process if `workers` is 1)."""
     if not specs:
         return
     if workers <= 1:
@@ -173,7 +196,12 @@ def run_local(runner: Runner, specs: Sequence[EpisodeSpec], workers: int, chunk_
             for spec in specs:
                 yield from run_chunk(runner, [spec])
         return
-    ctx = multiprocessing.get_context("spawn")
+    with _StopOnSignals():
+        warm_up(runner, specs)
+    ctx = multiprocessing.get_context(warm_start_method())
+    for stream in (sys.stdout, sys.stderr):  # a forked worker must not write this process's pending output again
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
     chunks = chunked(specs, workers, chunk_size)
     # This thread spawns the workers (in submit, below); a death signal tied to another thread than
     # the main one could fire while the pool is still in use, so there the watchdog works alone.
@@ -191,155 +219,6 @@ def run_local(runner: Runner, specs: Sequence[EpisodeSpec], workers: int, chunk_
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _split_address(address: str) -> tuple[str, int]:
-    """Host and port of ``host[:port]`` (a GCS, port 6379 by default) or ``ray://host[:port]`` (Ray Client, 10001)."""
-    rest, default = (address[len("ray://") :], 10001) if address.startswith("ray://") else (address, 6379)
-    host, sep, port = rest.split("/", 1)[0].rpartition(":")
-    host, port = (host, port) if sep else (port, "")
-    try:
-        return host.strip("[]"), int(port) if port else default  # [IPv6]:port
-    except ValueError:
-        raise PompError(f"--ray-address {address!r}: port {port!r} is not a number") from None
-
-
-def _probe(host: str, port: int, timeout_s: float) -> str | None:
-    """Why nothing usable answers at host:port (None: a gRPC server greeted us, or TLS, where only TCP is tried)."""
-    try:
-        with socket.create_connection((host, port), timeout=timeout_s) as sock:
-            if os.environ.get("RAY_USE_TLS", "0").lower() in ("1", "true"):
-                return None
-            sock.sendall(_H2_GREETING)
-            head = b""
-            while len(head) < 9 and (part := sock.recv(9 - len(head))):
-                head += part
-    except socket.timeout:
-        return f"no answer within {timeout_s:g} s"
-    except socket.gaierror as exc:
-        return f"unknown host ({exc.strerror})"
-    except OSError as exc:  # ConnectionRefusedError: "Connection refused"
-        return (exc.strerror or type(exc).__name__).lower()
-    if len(head) < 9 or head[3] != 0x04:  # the first frame of a gRPC server is SETTINGS (type 4)
-        return "the server there does not speak gRPC (not a Ray GCS or Ray Client port?)"
-    return None
-
-
-def check_ray_address(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
-    """Raise a one-line `PompError` unless a Ray cluster may answer at `address` (``host:port``,
-    ``ray://host:port`` or ``auto``), within about 2 × `timeout_s` seconds."""
-    target = address
-    if address == "auto":
-        try:
-            from ray._private.services import canonicalize_bootstrap_address
-
-            target = canonicalize_bootstrap_address("auto") or ""
-        except ImportError:  # Ray moved it: ray.init looks for the cluster itself
-            return
-        except (ConnectionError, ValueError) as exc:
-            raise PompError(f"cannot reach the Ray cluster at auto: {str(exc).strip()}") from None
-        if not target:
-            return
-    reason = _probe(*_split_address(target), timeout_s)
-    if reason:
-        shown = address if target == address else f"{address} ({target})"
-        raise PompError(f"cannot reach the Ray cluster at {shown}: {reason}")
-
-
-def _proc_table() -> dict[int, tuple[int, bytes, bytes]]:
-    """pid → (parent pid, start time in clock ticks since boot, state) of every process (Linux /proc)."""
-    table = {}
-    for name in os.listdir("/proc"):
-        if name.isdigit():
-            try:
-                with open(f"/proc/{name}/stat", "rb") as fh:
-                    fields = fh.read().rsplit(b")", 1)[1].split()
-                table[int(name)] = (int(fields[1]), fields[19], fields[0])
-            except (OSError, IndexError, ValueError):  # gone meanwhile
-                continue
-    return table
-
-
-def _reap_ray_session(driver: int, skip: list[int]) -> None:
-    """The reaper (``python -I -c``, stdlib only): kill the Ray processes `driver` starts once it is gone.
-
-    Until a line ``started`` comes on stdin, each new child of `driver` (not in `skip`) is a root;
-    every second each descendant of a root is recorded by pid and start time (a reused pid is never
-    hit). EOF on stdin (the driver closed the pipe or died) SIGKILLs the recorded ones still alive."""
-    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(s, signal.SIG_IGN)  # only the end of the driver's pipe counts
-    skip = set(skip) | {os.getpid()}
-    tracked: dict[int, bytes] = {}
-    adopting = True
-
-    def refresh() -> dict[int, tuple[int, bytes, bytes]]:
-        procs = _proc_table()
-        children: dict[int, list[int]] = {}
-        for pid, (ppid, _, _) in procs.items():
-            children.setdefault(ppid, []).append(pid)
-        stack = [p for p, start in tracked.items() if p in procs and procs[p][1] == start]
-        if adopting:
-            stack += [p for p in children.get(driver, ()) if p not in skip]
-        seen = set()
-        while stack:
-            pid = stack.pop()
-            if pid not in seen and tracked.setdefault(pid, procs[pid][1]) == procs[pid][1]:
-                seen.add(pid)
-                stack.extend(children.get(pid, ()))
-        return procs
-
-    while True:
-        refresh()
-        if select.select([0], [], [], 1.0)[0]:
-            data = os.read(0, 4096)
-            if not data:
-                break
-            if b"started" in data:
-                refresh()
-                adopting = False
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
-        procs = refresh()
-        alive = [p for p, start in tracked.items() if p in procs and procs[p][1] == start and procs[p][2] not in (b"Z", b"X")]
-        if not alive:
-            return
-        for pid in alive:
-            with contextlib.suppress(OSError):
-                os.kill(pid, signal.SIGKILL)
-        time.sleep(0.1)
-
-
-def _start_reaper() -> subprocess.Popen | None:
-    """Start the reaper of the local Ray about to start (`_reap_ray_session`)."""
-    me = os.getpid()
-    try:  # no /proc (not Linux: there Ray's own reaper kills its process group) or no source: no reaper
-        skip = sorted(pid for pid, (ppid, _, _) in _proc_table().items() if ppid == me)
-        code = f"import contextlib, os, select, signal, time\n{inspect.getsource(_proc_table)}\n{inspect.getsource(_reap_ray_session)}\n_reap_ray_session({me}, {skip!r})\n"
-    except OSError:
-        return None
-    return subprocess.Popen([sys.executable, "-I", "-c", code], stdin=subprocess.PIPE, bufsize=0, stdout=subprocess.DEVNULL, start_new_session=True)
-
-
-def _stop_reaper(reaper: subprocess.Popen | None) -> None:
-    """Close the reaper's pipe: it kills what is left of the local Ray, then exits."""
-    if reaper is not None:
-        with contextlib.suppress(OSError, subprocess.TimeoutExpired):
-            reaper.stdin.close()
-            reaper.wait(timeout=10)
-
-
-def _connect_ray(ray: Any, address: str | None, workers: int) -> None:
-    """`ray.init` the cluster at `address`, or a new local Ray of `workers` CPUs if None."""
-    repo = str(Path(__file__).resolve().parents[2])  # the checkout: pipelines/evaluation/ is two below it
-    env = {"env_vars": {"PYTHONPATH": os.pathsep.join([repo, *[p for p in sys.path if p and Path(p).is_dir()]])}}
-    if not address:  # "local": a new Ray even where RAY_ADDRESS or a `ray start` cluster would be found
-        ray.init(address="local", num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
-        return
-    check_ray_address(address)
-    try:
-        ray.init(address=address, runtime_env=env, log_to_driver=False)
-    except (ConnectionError, RuntimeError, ValueError) as exc:
-        raise PompError(f"cannot connect to the Ray cluster at {address}: {str(exc).strip()}") from None
 
 
 def run_ray(runner: Runner, specs: Sequence[EpisodeSpec], workers: int, address: str | None = None, chunk_size: int = 0) -> Iterator[EpisodeResult]:
