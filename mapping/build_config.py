@@ -266,6 +266,11 @@ class RefineConfig(_Checked):
     the camera plane's normal), so position drift is planar; a full 6-DoF correction added 0.28
     degrees of spurious tilt per position (median), made the heights worse (median error 4.5 ->
     7.3 mm) and the synthetic medium kinect map's occlusion IoU drop from 0.87 to 0.78."""
+    screen_views_per_position: int = 3
+    """Views of each position (spread over its turn, a quarter of the fragments' pixel columns) that
+    a first, cheap registration reads; when the correction it finds is below
+    `min_median_correction_m` the full registration, which reads every frame, is skipped. Count,
+    0-12; 0 always runs the full one."""
     min_median_correction_m: float = 0.01
     """The refined poses replace the scene's only when the median correction of the camera centres
     reaches this, metres: below it the scene's poses are already as consistent as the
@@ -282,6 +287,7 @@ class RefineConfig(_Checked):
         self._bound("icp_iterations", 1, 1000)
         self._bound("min_fitness", 0.0, 1.0)
         self._bound("min_median_correction_m", 0.0, 1.0, "m")
+        self._bound("screen_views_per_position", 0, 12)
 
 
 @dataclass(frozen=True)

@@ -75,9 +75,17 @@ def depth_filter_config(cfg: RefineConfig) -> ReconstructConfig:
     return ReconstructConfig(depth_min_m=cfg.depth_min_m, depth_max_m=cfg.depth_max_m)
 
 
-def frame_points_world(depth_mm: np.ndarray, fx: float, fy: float, cx: float, cy: float, T_world_cam: np.ndarray, cfg: RefineConfig) -> np.ndarray:
+def frame_points_world(depth_mm: np.ndarray, fx: float, fy: float, cx: float, cy: float, T_world_cam: np.ndarray, cfg: RefineConfig,
+                       max_columns: int = MAX_FRAGMENT_COLUMNS) -> np.ndarray:  # fmt: skip
     """float64 (M, 3) world points of one uint16 millimetre depth frame (0 = missing), filtered
-    like the reconstruction's frames and subsampled to at most `MAX_FRAGMENT_COLUMNS` columns."""
+    like the reconstruction's frames and subsampled to at most `MAX_FRAGMENT_COLUMNS` columns; with
+    fewer `max_columns` (the screening pass), subsampled first and filtered at that resolution (the
+    filter's window is an angle, so it reads a subsampled frame alike, at a fraction of the cost)."""
+    if max_columns < MAX_FRAGMENT_COLUMNS:
+        step = max(1, int(np.ceil(depth_mm.shape[1] / max_columns)))
+        small = depth_mm[::step, ::step]
+        pts = frame_points_world(small, fx / step, fy / step, cx / step, cy / step, T_world_cam, cfg)
+        return pts
     raw = depth_mm.copy()
     raw[raw < round(cfg.depth_min_m * DEPTH_UNITS_PER_M)] = 0
     raw = filter_depth_mm(raw, fx, depth_filter_config(cfg))
@@ -93,9 +101,12 @@ def frame_points_world(depth_mm: np.ndarray, fx: float, fy: float, cx: float, cy
     return cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
 
 
-def position_fragments(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> dict[int, Any]:
+def position_fragments(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig, views_per_position: int | None = None,
+                       max_columns: int = MAX_FRAGMENT_COLUMNS) -> dict[int, Any]:  # fmt: skip
     """Position id → Open3D ``PointCloud`` (world frame, input poses, downsampled, with normals) of
-    the views with a COLMAP pose and a readable depth frame; positions without points are absent."""
+    the views with a COLMAP pose and a readable depth frame; positions without points are absent.
+    With `views_per_position`, only that many of a position's views, evenly spread over its turn,
+    and at most `max_columns` pixel columns of each (the screening pass)."""
     import cv2
     import open3d as o3d
 
@@ -104,14 +115,17 @@ def position_fragments(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> 
     out: dict[int, Any] = {}
     for p in np.unique(pid):
         pts = []
-        for i in np.flatnonzero(pid == p):
+        views = np.flatnonzero(pid == p)
+        if views_per_position is not None and 0 < views_per_position < len(views):
+            views = views[:: int(np.ceil(len(views) / views_per_position))]
+        for i in views:
             im = scene.images[int(i)]
             if not im.pose_from_colmap:
                 continue
             raw = cv2.imread(str(scene.depth_path(im.name)), cv2.IMREAD_UNCHANGED)
             if raw is None or raw.dtype != np.uint16 or raw.shape != (K.height, K.width):
                 continue
-            pts.append(frame_points_world(raw, K.fx, K.fy, K.cx, K.cy, im.T_world_cam, cfg))
+            pts.append(frame_points_world(raw, K.fx, K.fy, K.cx, K.cy, im.T_world_cam, cfg, max_columns))
         cloud = np.concatenate(pts) if pts else np.zeros((0, 3))
         if len(cloud) < 100:
             continue
@@ -201,16 +215,12 @@ def _rotation_deg(R: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
-def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRefinement:
-    """The scene's poses refined by multiway registration of its positions' depth fragments (see
-    the module docstring). `graph` is ``scene.pose_graph()`` (its ``position_id`` groups the views)."""
+def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: int, cfg: RefineConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    """Per position id, the world-to-world correction (P, 4, 4) that multiway registration of the
+    fragments `frags` finds for the input poses `T_in` (views grouped by `pid`), and its info."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    T_in = np.stack([im.T_world_cam for im in scene.images]).astype(np.float64)
-    pid = np.asarray(graph.position_id, dtype=np.int64)
-    n_pos = int(pid.max()) + 1 if len(pid) else 0
-    frags = position_fragments(scene, graph, cfg)
     ids = sorted(frags)
     centre = {p: T_in[pid == p, :3, 3].mean(axis=0) for p in ids}
     pairs: list[tuple[int, int, np.ndarray, np.ndarray]] = []
@@ -250,6 +260,39 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
         for p in nodes:
             correction[p] = gauge @ P[p]
         info_out.update(edges=len(G.edges), positions_refined=len(nodes))
+    return correction, info_out
+
+
+def _median_shift_m(correction: np.ndarray, T_in: np.ndarray, pid: np.ndarray) -> float:
+    """Median move of the camera centres under the corrections, metres."""
+    moved = np.einsum("nij,nj->ni", correction[pid], np.c_[T_in[:, :3, 3], np.ones(len(T_in))])[:, :3]
+    shift = np.linalg.norm(moved - T_in[:, :3, 3], axis=1)
+    return float(np.median(shift)) if len(shift) else 0.0
+
+
+def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRefinement:
+    """The scene's poses refined by multiway registration of its positions' depth fragments (see
+    the module docstring). `graph` is ``scene.pose_graph()`` (its ``position_id`` groups the views).
+
+    First a screening pass (`RefineConfig.screen_views_per_position` views of each position, a
+    quarter of the columns): when the correction it finds is below
+    `RefineConfig.min_median_correction_m`, the poses already agree as far as registration can
+    tell and the input poses are kept without the full pass, which reads every frame."""
+    T_in = np.stack([im.T_world_cam for im in scene.images]).astype(np.float64)
+    pid = np.asarray(graph.position_id, dtype=np.int64)
+    n_pos = int(pid.max()) + 1 if len(pid) else 0
+    identity = np.repeat(np.eye(4)[None], n_pos, axis=0)
+    screened: float | None = None
+    if cfg.screen_views_per_position > 0:
+        frags = position_fragments(scene, graph, cfg, cfg.screen_views_per_position, MAX_FRAGMENT_COLUMNS // 4)
+        correction, screen_info = _multiway(frags, T_in, pid, n_pos, cfg)
+        screened = round(_median_shift_m(correction, T_in, pid), 5)
+        if screened < cfg.min_median_correction_m:
+            info = {**screen_info, "applied": False, "screened": True, "screen_correction_median_m": screened, "correction_median_m": screened}
+            return PoseRefinement(T_in, identity, False, info)
+    correction, info_out = _multiway(position_fragments(scene, graph, cfg), T_in, pid, n_pos, cfg)
+    if screened is not None:
+        info_out.update(screened=False, screen_correction_median_m=screened)
     T_ref = np.einsum("nij,njk->nik", correction[pid], T_in)
     shift = np.linalg.norm(T_ref[:, :3, 3] - T_in[:, :3, 3], axis=1)
     turn = _rotation_deg(np.einsum("nji,njk->nik", T_in[:, :3, :3], T_ref[:, :3, :3]))
@@ -263,7 +306,7 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
         rotation_p90_deg=round(float(np.percentile(turn, 90)), 4) if len(turn) else 0.0,
     )
     if not applied:
-        return PoseRefinement(T_in, np.repeat(np.eye(4)[None], n_pos, axis=0), False, info_out)
+        return PoseRefinement(T_in, identity, False, info_out)
     # Open3D's threaded reductions differ in the last bits from run to run; rounded to a picometre
     # the same inputs give the same bytes (and the later stages' cache keys stay put).
     return PoseRefinement(np.round(T_ref, ROUND_DECIMALS), np.round(correction, ROUND_DECIMALS), True, info_out)

@@ -138,3 +138,17 @@ def test_planar_refinement_adds_no_tilt(exact, noisy, refined) -> None:
     down = np.degrees(np.arccos(np.clip(np.einsum("ni,ni->n", refined.T_world_cam[:, :3, 1], T[:, :3, 1]), -1, 1)))
     assert np.all(np.abs(refined.correction[:, 2] - [0, 0, 1, 0]) < 1e-12)  # no tilt, no height change
     assert np.median(down) < 0.1 and np.allclose(refined.T_world_cam[:, 2, 3], P[:, 2, 3], atol=1e-11)
+
+
+def test_the_screening_pass_skips_the_full_one_only_where_poses_agree(exact, noisy, refined) -> None:
+    """Exact poses: the screening pass (a few views per position) finds them consistent and the
+    full registration is skipped. Perturbed poses: it finds the error, and the full pass gives what
+    it gives without screening (the screen decides, it never changes the result)."""
+    scene, _ = exact
+    r = refine_poses(scene, scene.pose_graph(), RefineConfig())
+    assert r.info["screened"] and r.info["screen_correction_median_m"] < RefineConfig().min_median_correction_m
+    noisy_scene, _ = noisy
+    assert refined.applied and refined.info["screened"] is False
+    assert refined.info["screen_correction_median_m"] >= RefineConfig().min_median_correction_m
+    unscreened = refine_poses(noisy_scene, noisy_scene.pose_graph(), RefineConfig(screen_views_per_position=0))
+    assert unscreened.T_world_cam.tobytes() == refined.T_world_cam.tobytes() and "screened" not in unscreened.info
