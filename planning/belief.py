@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from mapping.visibility import VisibilityCache
+from planning.entry import array_kind, entry_point
 from planning.models.base import Model
 from planning.rng import randint, sample_categorical, state_address
 
@@ -55,6 +56,7 @@ class CategoricalBelief:
         self.probs = self.prior.copy()
         self.history: list[tuple[int, int]] = []
         self.recovered = False  # True once an update contradicted the detector model
+        self._scale: tuple | None = None  # (argument kinds, `_scale_columns`' compiled entry point)
 
     def likelihood(self, pose: int, observation: int, miss: float, false_positive: float) -> np.ndarray:
         """P(observation | target in each column) at `pose`, float64 (K,)."""
@@ -83,14 +85,18 @@ class CategoricalBelief:
     def _conditioned(self, probs: np.ndarray, pose: int, observation: int) -> np.ndarray:
         """``probs * likelihood(pose, observation, miss, false_positive)`` without building the
         likelihood: the same products (a column outside the pose's view times the false-positive
-        term, a seen one times the detection term), so the same bits, in one pass over the columns
-        plus one over the seen ones (the update is a few per cent of a planning step)."""
+        term, a seen one times the detection term), so the same bits, in one compiled pass over the
+        columns plus one over the seen ones (the update runs every real step: `planning.entry`)."""
         seen = self.visibility.seen_from(pose)
         fp = self.false_positive
         unseen = fp if observation else 1.0 - fp
-        b = probs * unseen if unseen != 1.0 else probs.copy()
-        b[seen] = probs[seen] * ((1.0 - self.miss) if observation else self.miss)
-        return b
+        out = np.empty_like(probs)
+        args = (probs, seen, float(unseen), float((1.0 - self.miss) if observation else self.miss), out)
+        kind = (array_kind(probs), array_kind(seen))
+        if self._scale is None or self._scale[0] != kind:
+            self._scale = (kind, entry_point(_scale_columns, *args))
+        self._scale[1](*args)
+        return out
 
     def retract(self, poses: "set[int] | frozenset[int]") -> None:
         """Take back the detections (observation 1) made at `poses`: the posterior becomes the
@@ -142,6 +148,15 @@ class CategoricalBelief:
 
     def entropy(self) -> float:
         return entropy(self.probs)
+
+
+@njit(cache=True)
+def _scale_columns(probs, seen, unseen_factor, seen_factor, out):
+    """``out = probs * unseen_factor``, then ``out[seen] = probs[seen] * seen_factor``."""
+    for i in range(probs.shape[0]):
+        out[i] = probs[i] * unseen_factor
+    for j in range(seen.shape[0]):
+        out[seen[j]] = probs[seen[j]] * seen_factor
 
 
 def _normalised_prior(prior: np.ndarray | None, k: int) -> np.ndarray:

@@ -27,6 +27,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from planning.entry import entry_point
+
 #: the root history node
 ROOT = 0
 #: slots of `SearchTree.sizes`: history nodes, action nodes in use
@@ -70,6 +72,7 @@ class SearchTree:
     def __init__(self, n_actions: int, n_obs: int):
         self.n_actions = n_actions
         self.n_obs = n_obs
+        self._compact = None  # `_compact`'s compiled entry point, once known
         self.reset()
 
     def reset(self) -> None:
@@ -134,7 +137,10 @@ class SearchTree:
             self._alloc(old[0].shape[0])
         else:
             self.v_count, self.v_first_q, self.q_count, self.q_value, self.q_child = spare
-        _compact(child, self.n_actions, self.n_obs, *old, *self.arrays())
+        args = (child, self.n_actions, self.n_obs, *old, *self.arrays())
+        if self._compact is None:  # the arrays' types never change: one entry point per tree (`planning.entry`)
+            self._compact = entry_point(_compact, *args)
+        self._compact(*args)
         self._spare = old
         return True
 

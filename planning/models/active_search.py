@@ -28,6 +28,7 @@ from numba import njit
 from mapping.posegraph import PoseGraph
 from mapping.visibility import VisibilityCache
 from planning.config import DetectorModelConfig, RewardConfig
+from planning.entry import array_kind, entry_point
 from planning.models.base import Model, bind
 from planning.rawptr import RawArray, i32p, i64p, store, u8p, u64p
 from planning.rng import randint, state_address, uniform
@@ -108,6 +109,7 @@ class ActiveSearch(Model):
         use_bitset = n * words * 8 <= BITSET_MAX_BYTES
         self.bitset = _bitset(self.indptr, self.indices, n, words) if use_bitset else np.zeros(1, dtype=np.uint64)
         self.real_visited = np.zeros(n, dtype=np.uint8)
+        self._filter: tuple | None = None  # (particle array type, `_filter_targets`' compiled entry point)
         self.reward_range = float(rewards.found_reward - min(rewards.step_reward, rewards.revisit_reward))
         own = self._own
         self.params = ActiveSearchParams(
@@ -157,7 +159,11 @@ class ActiveSearch(Model):
 
         Returns (int64 (n_out,) particles, n_kept); only the first n_kept are meaningful.
         """
-        return _filter_targets(self.params, targets, int(pose), int(observation), int(n_out), int(max_tries), state_address(rng))
+        args = (self.params, targets, int(pose), int(observation), int(n_out), int(max_tries), state_address(rng))
+        kind = array_kind(targets)
+        if self._filter is None or self._filter[0] != kind:
+            self._filter = (kind, entry_point(_filter_targets, *args))  # the other types are fixed for this model (`planning.entry`)
+        return self._filter[1](*args)
 
 
 @njit(cache=True, inline="always")
