@@ -1,8 +1,9 @@
 """The package layering (README, "Layout"): pipelines → {planning, docking} → mapping, never upward;
 planning/docking never import open3d, rerun, click or torch; inside pipelines/, the command line is
 on top and the benchmark's definitions at the bottom; the method modules (`pipelines.methods`) sit
-above the episode layer, which finds them through its registry, never by name; figures and
-recordings (viz/) never import the evaluation. No module imports itself through others (no import
+above the episode layer, which finds them through its registry, never by name; the Gymnasium
+environment (env/) sits beside the methods, over the episode's step; figures and recordings (viz/)
+never import the evaluation. No module imports itself through others (no import
 circle, counting imports inside functions too). And the size rules that keep modules
 readable: no module over 400 lines, no function in pipelines/ over 80 lines."""
 
@@ -22,12 +23,14 @@ FORBIDDEN = {
 }
 #: Sub-packages of pipelines/ and the sibling sub-packages each must not import.
 PIPELINES_FORBIDDEN = {
-    "avdb": {"cli", "episode", "evaluation", "mapbuild", "viz"},
-    "episode": {"cli", "evaluation", "mapbuild", "methods"},
+    "avdb": {"cli", "env", "episode", "evaluation", "mapbuild", "viz"},
+    "episode": {"cli", "env", "evaluation", "mapbuild", "methods"},
+    # the Gymnasium environment drives the episode's step; the methods (outside policies) use its observation
+    "env": {"cli", "evaluation", "mapbuild", "methods", "viz"},
     "methods": {"cli", "evaluation", "mapbuild", "viz"},
-    "evaluation": {"cli", "mapbuild"},
-    "mapbuild": {"cli", "episode", "evaluation", "avdb"},
-    "viz": {"cli", "mapbuild", "evaluation"},
+    "evaluation": {"cli", "env", "mapbuild"},
+    "mapbuild": {"cli", "env", "episode", "evaluation", "avdb"},
+    "viz": {"cli", "env", "mapbuild", "evaluation"},
 }
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 80

@@ -36,7 +36,7 @@ def default_start(bundle_dir: str, target: str, seed: int) -> str:
 @click.argument("bundle", type=click.Path(path_type=Path))
 @click.option("--target", required=True, help="AVD instance name, or an EAT equivalence-group name.")
 @click.option("--start", "start_image", help="Start image name. Default: a seeded AVDB initial position.")
-@click.option("--method", type=MethodChoice(), default="pomp", show_default=True, help="A registered method: random, partial-pomp, pomp, pomp-online, or a plug-in's.")
+@click.option("--method", type=MethodChoice(), default="pomp", show_default=True, help="A registered method: random, partial-pomp, pomp, pomp-online, a plug-in's, or an outside policy pkg.module:factory.")
 @click.option("--detector", default="gt", show_default=True, help="gt | noisy:miss=R,fp=Q,seed=S[,model=counts|per-box] | file:PATH | torchscript:PATH")
 @click.option("--max-steps", type=click.IntRange(min=1, max=100_000), default=100, show_default=True, help="Move budget.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of every random draw (>= 0).")
@@ -68,7 +68,7 @@ def command(bundle, target, start_image, method, detector, max_steps, seed, over
     except KeyError:
         raise PompError(f"{bundle}: start image {start_image!r} is not a pose of this bundle") from None
     spec = EpisodeSpec(str(Path(bundle).resolve()), target, start_image, method, detector, max_steps, seed, settings)
-    run_dir = run_dir or Path("runs") / f"{loaded.scene_name or Path(bundle).name}-{target}-{method}-s{seed}"
+    run_dir = run_dir or Path("runs") / f"{loaded.scene_name or Path(bundle).name}-{target}-{method.replace(':', '-')}-s{seed}"
     result = run_episode(spec, run_dir, rrd=not no_rrd, overwrite=force)
     m = result.metrics
     verdict = "success" if m.success else "failure"

@@ -56,10 +56,16 @@ class MethodChoice(click.ParamType):
         return "METHOD"
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        from pipelines.episode.registry import names
+        from common.errors import PompError
+        from pipelines.episode.registry import is_address, method, names
 
         if not isinstance(value, str):
             return value
-        if value not in names():
+        if is_address(value):  # an outside policy (`pipelines.methods.outside`)
+            try:
+                method(value)
+            except PompError as exc:
+                self.fail(str(exc), param, ctx)
+        elif value not in names():
             self.fail(f"{value!r} is not a method; choose from {', '.join(names())}", param, ctx)
         return value

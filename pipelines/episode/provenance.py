@@ -9,7 +9,8 @@ hashes the *content* that produced the outcome, never a path or a name:
   ground-truth boxes, and the frames' fingerprint for an ``rgbd`` bundle, whose depth docking reads);
 - the detector's content (`pipelines.episode.detectors.parse.DetectorSpec.fingerprint`: options,
   and the sha256 of a detections file or model, not their paths);
-- the target, start image, method, move budget and seed;
+- the target, start image, method, move budget and seed; for an outside policy
+  (`pipelines.methods.outside`) also the sha256 of its module's file (``method_source``);
 - the resolved configs (planner, success-set rule, docking), so ``--set`` of a default value is the
   same episode and a changed default is not;
 - `RESULTS_VERSION`, bumped whenever the toolkit's code changes an episode's outcome for the same
@@ -27,6 +28,7 @@ from mapping.bundle import FILES, read_manifest
 from common.config import canonical_json, to_dict
 from common.errors import BundleError
 from pipelines.episode.detectors.parse import parse_detector_spec
+from pipelines.episode.registry import method
 from pipelines.episode.settings import EpisodeSettings
 from pipelines.episode.spec import EpisodeSpec
 
@@ -81,7 +83,8 @@ def resolved_configs(settings: EpisodeSettings) -> dict[str, Any]:
 
 def provenance(spec: EpisodeSpec) -> dict[str, Any]:
     """Everything `provenance_key` hashes, as plain data (see the module docstring)."""
-    return {
+    source = method(spec.method).source  # None for the toolkit's own methods: their keys stay as they were
+    return ({"method_source": source} if source else {}) | {
         "results_version": RESULTS_VERSION,
         "bundle": bundle_hash(spec.bundle_dir),
         "detector": parse_detector_spec(spec.detector).fingerprint(),

@@ -9,6 +9,11 @@ found by listing that package (this module imports none of them by name, so no i
 through it); an installed package adds one through the ``pomp.methods`` entry-point group, whose
 entry names a module that registers on import.
 
+An *outside policy* (a Gymnasium-style agent: `pipelines.methods.outside`) is a method named by
+its address, ``pkg.module:factory`` (``--methods pkg.module:factory``, or a ``pomp.methods``
+entry ``name = pkg.module:factory``): `method` registers it on first use, in whichever process asks
+(evaluation workers included), through the loader that module installs (`set_address_loader`).
+
 Everything that names methods (the commands' choices, `pipelines.episode.spec.EpisodeSpec`,
 report labels, plot colours) reads `methods()` / `method()`, never a list of its own.
 """
@@ -47,6 +52,8 @@ class Method:
             scored with ``success_rule``).
         make_policy: builds the method's policy for one episode.
         order: where it sorts among the methods (the built-ins in the paper's order, then others).
+        source: for an outside policy, the sha256 of its module's file (its episodes' provenance
+            hashes it, so an edited agent's rows are re-run); None for the methods of this toolkit.
     """
 
     name: str
@@ -55,10 +62,31 @@ class Method:
     settings: tuple[str, ...]
     make_policy: Callable[["EpisodeContext"], "Policy"]
     order: int = 100
+    source: str | None = None
 
 
 _REGISTRY: dict[str, Method] = {}
 _loaded = False
+#: (name, "pkg.module:factory") -> the outside policy's `Method`; installed by `pipelines.methods.outside`.
+_address_loader: Callable[[str, str], Method] | None = None
+
+
+def is_address(name: str) -> bool:
+    """Whether `name` is an outside policy's address, ``pkg.module:factory``."""
+    module, sep, attr = name.partition(":")
+    return bool(sep and module and attr)
+
+
+def set_address_loader(loader: Callable[[str, str], Method]) -> None:
+    """Install what turns an address into a `Method` (`pipelines.methods.outside` does, on import)."""
+    global _address_loader
+    _address_loader = loader
+
+
+def _register_address(name: str, address: str) -> Method:
+    if _address_loader is None:
+        raise PompError(f"method {name!r}: no loader of outside policies is installed (pipelines.methods.outside)")
+    return register(_address_loader(name, address))
 
 
 def register(method: Method) -> Method:
@@ -82,7 +110,10 @@ def _load() -> None:
         importlib.import_module(f"{BUILTIN_PACKAGE}.{info.name}")
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         try:
-            importlib.import_module(ep.value.split(":")[0])
+            taken = ep.name in _REGISTRY
+            importlib.import_module(ep.value.split(":")[0])  # a module that registers on import
+            if is_address(ep.value) and (taken or ep.name not in _REGISTRY):
+                _register_address(ep.name, ep.value)  # else the entry names an outside policy's factory
         except Exception as exc:  # a broken plug-in must not take the built-in methods down
             raise PompError(f"entry point {ep.name!r} of {ENTRY_POINT_GROUP!r} ({ep.value}) failed to import: {exc}") from None
 
@@ -99,12 +130,15 @@ def names() -> tuple[str, ...]:
 
 
 def method(name: str) -> Method:
-    """The method called `name`; a `PompError` naming the registered ones otherwise."""
+    """The method called `name` (an outside policy's address is loaded and registered on first
+    use); a `PompError` naming the registered ones, or why the address did not load, otherwise."""
     _load()
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise PompError(f"method {name!r} is not one of {list(names())}") from None
+    found = _REGISTRY.get(name)
+    if found is not None:
+        return found
+    if is_address(name):
+        return _register_address(name, name)
+    raise PompError(f"method {name!r} is not one of {list(names())}")
 
 
 def label(name: str) -> str:

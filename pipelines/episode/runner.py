@@ -18,26 +18,12 @@ import numpy as np
 
 from common.atomic import atomic_path, atomic_write_json
 from common.output_dir import OutputError, os_reason, output_dir
-from pipelines.avdb.metrics import compute_metrics, eat_succeeds
 from pipelines.episode.context import EpisodeContext, bundle_and_scene
-from pipelines.episode.detectors import Detection
 from pipelines.episode.registry import make_policy
 from pipelines.episode.records import Episode, StepRecord, step_record
 from pipelines.episode.settings import EPISODE_GROUPS
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
-
-
-class FrameDetections:
-    """The detector's boxes per frame, run once per frame (the belief update looks one pose ahead)."""
-
-    def __init__(self, ctx: EpisodeContext) -> None:
-        self.ctx = ctx
-        self._seen: dict[str, list[Detection]] = {}
-
-    def __call__(self, image: str) -> list[Detection]:
-        if image not in self._seen:
-            self._seen[image] = self.ctx.detector.detect(image, self.ctx.target_ids)
-        return self._seen[image]
+from pipelines.episode.stepper import EpisodeStepper
 
 
 def _no_map() -> None:
@@ -46,28 +32,26 @@ def _no_map() -> None:
 
 
 def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
-    """Run one episode; deterministic for a spec. `logger` is a `pipelines.viz.rerun_run` logger."""
+    """Run one episode; deterministic for a spec. `logger` is a `pipelines.viz.rerun_run` logger.
+    The method's policy decides each move; `pipelines.episode.stepper.EpisodeStepper` makes it."""
     from pipelines.viz.rerun_run import NullRunLogger
 
     log = logger or NullRunLogger()
     t0 = time.perf_counter()
     ctx = EpisodeContext.load(spec)
     policy = make_policy(ctx)
-    detect = FrameDetections(ctx)
-    pose, trail = ctx.start, [ctx.start]
+    world = EpisodeStepper(ctx)
+    frame = world.frame
     records: list[StepRecord] = []
-    detected_at, planning_seconds = -1, []
-    for step in range(spec.max_steps + 1):
-        image = ctx.image_of(pose)
-        detections = detect(image)
-        if detections and detected_at < 0:
-            detected_at = step
+    planning_seconds = []
+    while True:
+        step, pose, image, detections = frame.step, frame.pose, frame.image, frame.detections
         estimate = policy.perceive(step, pose, image, detections)
         phase = policy.phase()
         log.step(step)
-        log.agent(pose, trail)
+        log.agent(pose, world.trail)
         log.frame(ctx.scene.rgb_path(image), detections)
-        decision = policy.decide(pose, at_end=step == spec.max_steps)
+        decision = policy.decide(pose, at_end=world.at_end)
         log.belief(policy.belief)  # every step: docking keeps the last search belief
         log.known_map(getattr(policy, "known_labels", _no_map))  # methods that grow their own map
         if phase == "dock":
@@ -75,30 +59,20 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
             log.docking(d.target_xy_m, d.destination_xy_m, d.path_xy_m(pose))
         if decision.action is None:
             records.append(step_record(step, image, phase, None, detections, decision, policy, estimate))
+            world.stop()
             break
         if phase == "search":
             planning_seconds.append(decision.planning_seconds)
         log.scalars(decision.belief_entropy, decision.planning_seconds if phase == "search" else None, decision.value)
-        next_pose = int(ctx.moves.transitions[pose, decision.action])
-        policy.after_move(decision.action, next_pose, lambda: int(bool(detect(ctx.image_of(next_pose)))))
+        reached = world.move(decision.action)
+        policy.after_move(decision.action, reached.pose, lambda r=reached: int(bool(r.detections)))
         records.append(step_record(step, image, phase, ctx.actions[decision.action], detections, decision, policy, estimate))
-        pose = next_pose
-        trail.append(pose)
+        frame = reached
 
-    final = ctx.image_of(trail[-1])
-    sp = ctx.shortest_paths
-    metrics = compute_metrics(trail, ctx.success_poses, sp.nearest, detected_at, planning_seconds, sp.closest, eat_success(ctx, final, detect(final)))
+    metrics = world.metrics(planning_seconds)
     path = tuple(r.action for r in records if r.action is not None)
-    result = EpisodeResult(spec, metrics, wall_seconds=time.perf_counter() - t0, final_image=final, path=path)
+    result = EpisodeResult(spec, metrics, wall_seconds=time.perf_counter() - t0, final_image=frame.image, path=path)
     return Episode(result, records, ctx.success_images)
-
-
-def eat_success(ctx: EpisodeContext, final_image: str, detections: list[Detection]) -> bool:
-    """EAT's criterion at the final frame: the detector's best box there (the agent's proposal)
-    overlaps a ground-truth box of the target with IoU > 0.3 (`pipelines.avdb.metrics`)."""
-    proposed = detections[0].box_xyxy if detections else None  # detectors report best first
-    truth = [(b.xmin, b.ymin, b.xmax, b.ymax) for b in ctx.scene.image(final_image).boxes if b.instance_id in ctx.target_ids]
-    return eat_succeeds(proposed, truth)
 
 
 def check_run_dir(run_dir: Path, spec: EpisodeSpec) -> None:

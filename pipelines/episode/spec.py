@@ -39,10 +39,13 @@ class EpisodeSpec:
     settings: EpisodeSettings = field(default_factory=EpisodeSettings)
 
     def __post_init__(self) -> None:
-        from pipelines.episode.registry import names
+        from common.errors import PompError
+        from pipelines.episode.registry import method
 
-        if self.method not in names():
-            raise ValueError(f"method {self.method!r} is not one of {list(names())}")
+        try:
+            method(self.method)  # an outside policy's address is loaded here
+        except PompError as exc:
+            raise ValueError(str(exc)) from None
 
     def key_fields(self) -> dict[str, Any]:
         """What `key` hashes: the spec's fields, the settings as the overrides that rebuild them

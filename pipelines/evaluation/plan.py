@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from common.errors import ConfigError, DataError, PompError
 from pipelines.episode.detectors.noisy import NOISE_MODELS
 from pipelines.episode.detectors.parse import parse_detector_spec
+from pipelines.episode.registry import method
 from pipelines.episode.registry import names as method_names
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.evaluation.config import SWEEPS, EvalConfig
@@ -102,9 +103,10 @@ def plan_episodes(
     """The evaluation's episodes, in report order."""
     if protocol not in PROTOCOLS:
         raise PompError(f"protocol {protocol!r} is not one of {PROTOCOLS}")
-    bad = [m for m in methods if m not in method_names()]
-    if bad or not methods:
-        raise PompError(f"method {bad[0] if bad else ''!r} is not one of {list(method_names())}")
+    if not methods:
+        raise PompError(f"method '' is not one of {list(method_names())}")
+    for m in methods:
+        method(m)  # an outside policy's address is loaded here; a PompError says why not
     kinds = sweep_kinds(sweep)
     model = sweep_noise_model(detector) if kinds else None
     names = [i.scene for i in infos]
