@@ -46,7 +46,7 @@ from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
 from pipelines.episode.policy import STOP as STOP_DECISION
 from pipelines.episode.policy import Decision
-from pipelines.episode.registry import Method, set_address_loader
+from pipelines.episode.registry import Method, methods, set_address_loader
 from pipelines.episode.stepper import Frame
 
 #: Colours of outside policies in figures, picked by a hash of the name (none is a built-in's).
@@ -93,12 +93,27 @@ def outside_method(name: str, address: str) -> Method:
     except TypeError as exc:
         raise PompError(f"method {name!r}: its factory's observation attribute is not ObservationConfig's fields ({exc})") from None
     label = str(getattr(factory, "label", None) or name)
-    colour = COLOURS[zlib.crc32(name.encode()) % len(COLOURS)]
+    return Method(name, label, _free_colour(name), settings=(), make_policy=_policy_factory(name, factory, config), source=source)
+
+
+def _free_colour(name: str) -> tuple[int, int, int]:
+    """A colour no registered method has: from `COLOURS`, starting at a hash of `name`."""
+    taken = {m.colour for m in methods()}
+    start = zlib.crc32(name.encode())
+    for k in range(len(COLOURS)):
+        colour = COLOURS[(start + k) % len(COLOURS)]
+        if colour not in taken:
+            return colour
+    return (start & 0xFF, (start >> 8) & 0xFF, (start >> 16) & 0xFF)  # more outside policies than colours
+
+
+def _policy_factory(name: str, factory: Callable[..., Any], config: ObservationConfig) -> Callable[[EpisodeContext], "OutsidePolicy"]:
+    """`Method.make_policy` of an outside policy: a new agent, ``factory(seed=S)``, per episode."""
 
     def make_policy(ctx: EpisodeContext) -> OutsidePolicy:
         return OutsidePolicy(ctx, name, factory(seed=ctx.spec.seed), config)
 
-    return Method(name, label, colour, settings=(), make_policy=make_policy, source=source)
+    return make_policy
 
 
 class OutsidePolicy:
