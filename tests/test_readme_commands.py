@@ -1,13 +1,16 @@
-"""The README's "Quick tour on the tiny scene" runs as written.
+"""The README's "Quick tour on the tiny scene" and its "Python API" run as written.
 
 The fenced ``bash`` block under that heading is parsed out of README.md, ``out/tour`` is replaced by
 a temporary folder, and each line runs as a subprocess with the console scripts installed beside
 this interpreter (``.venv/bin/pomp-*``). Every line must exit 0, and the files the README promises
-must be there: the bundle's manifest.json, the run's episode.json, the evaluation's table.md.
+must be there: the bundle's manifest.json, the run's episode.json, the evaluation's table.md. The
+``python`` blocks under "Python API" run one after the other in one interpreter, in a temporary
+folder, with the repository on ``PYTHONPATH`` (as a notebook opened at its root has it).
 """
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
 import subprocess
@@ -19,6 +22,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 HEADING = "## Quick tour on the tiny scene"
+API_HEADING = "## Python API (from a notebook)"
 TOUR_DIR = "out/tour"
 #: The commands the tour must show a newcomer (a block emptied by an edit fails here, not silently).
 EXPECTED_PROGRAMS = {"pomp-make-scene", "pomp-data", "pomp-build-map", "pomp-run", "pomp-eval"}
@@ -86,3 +90,30 @@ def test_readme_quick_tour_runs(tmp_path):
     shown = "".join(out for line, out in outputs.items() if "--show-config" in line)
     if any("--show-config" in line for line in outputs):
         assert "planner.search.n_simulations" in shown
+
+
+def api_blocks(readme_text: str) -> list[str]:
+    """The ``python`` blocks of the section under `API_HEADING`."""
+    start = readme_text.index(API_HEADING)  # ValueError: the heading was renamed
+    end = readme_text.find("\n## ", start + len(API_HEADING))
+    section = readme_text[start : end if end != -1 else None]
+    return re.compile(r"^```python\n(.*?)^```", re.S | re.M).findall(section)
+
+
+def test_api_blocks_are_parsed():
+    blocks = api_blocks(README.read_text())
+    assert len(blocks) >= 3 and all(len(b.strip().splitlines()) <= 8 for b in blocks), blocks  # about five lines each
+    code = "\n".join(blocks)
+    for step in ("build_map(", "run_episode(", "evaluate(", "gymnasium.make("):
+        assert step in code
+
+
+@pytest.mark.slow
+def test_readme_python_api_runs(tmp_path):
+    code = "\n".join(api_blocks(README.read_text()))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "out/nb/bundle/manifest.json").is_file() and (tmp_path / "out/nb/run/run.rrd").is_file()
+    table = (tmp_path / "out/nb/eval/table.md").read_text()
+    assert "| POMP |" in table and "| Greedy agent (Gymnasium) |" in table
