@@ -37,7 +37,6 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium
-import numpy as np
 from gymnasium import spaces
 
 from common.errors import PompError
@@ -45,6 +44,7 @@ from pipelines.avdb.files import scene_benchmark_files
 from pipelines.avdb.metrics import CRITERIA
 from pipelines.env.observation import ACTIONS, STOP, ObservationConfig, Observer, move_index, observation_space
 from pipelines.episode.context import EpisodeContext, bundle_and_scene
+from pipelines.episode.detectors.parse import parse_detector_spec
 from pipelines.episode.settings import EpisodeSettings, episode_settings
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.episode.stepper import EpisodeStepper, Frame
@@ -93,6 +93,7 @@ class AVDSearchEnv(gymnasium.Env):
         self._scene = scene
         if target is not None:
             resolve_target(target, scene)  # an unknown name fails here, not at the first reset
+        parse_detector_spec(detector)  # so does a malformed detector spec
         self._target, self._start, self._detector = target, start, detector
         self._max_steps, self._success = int(max_steps), success
         self._settings = settings if isinstance(settings, EpisodeSettings) else episode_settings(settings)
