@@ -31,7 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from mapping.avd_files import (
+    DEPTH_DIR,
+    RGB_DIR,
     Box,
+    depth_file_name,
     find_instance_id_map,
     read_annotations,
     read_cameras_txt,
@@ -73,7 +76,7 @@ class AvdImage:
 
     @property
     def depth_name(self) -> str:
-        return self.name[:13] + "03.png"
+        return depth_file_name(self.name)
 
 
 @dataclass(frozen=True)
@@ -124,10 +127,10 @@ class AvdScene:
         return {n: i for i, n in self.instance_names.items()}
 
     def rgb_path(self, name: str) -> Path:
-        return self.root / "jpg_rgb" / name
+        return self.root / RGB_DIR / name
 
     def depth_path(self, name: str) -> Path:
-        return self.root / "high_res_depth" / (name[:13] + "03.png")
+        return self.root / DEPTH_DIR / depth_file_name(name)
 
     @cached_property
     def has_depth(self) -> bool:

@@ -282,6 +282,15 @@ def read_present_instance_names(path: Path) -> tuple[str, ...]:
     return _read_lines(path)
 
 
+#: The frame folders of a scene: colour (``<name>``) and 16-bit depth in mm (`depth_file_name`).
+RGB_DIR, DEPTH_DIR = "jpg_rgb", "high_res_depth"
+
+
+def depth_file_name(image_name: str) -> str:
+    """The depth frame's file name of an image (in `DEPTH_DIR`): ``name[:13] + "03.png"``."""
+    return image_name[:13] + "03.png"
+
+
 #: A scene folder's metadata files (what `mapping.avd.load_scene` reads besides the frames), where present.
 METADATA_FILES = ("annotations.json", "image_structs.mat", "cameras.txt", "present_instance_names.txt")
 

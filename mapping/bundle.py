@@ -30,9 +30,11 @@ exist with the recorded size and sha256.
 A bundle is also checked against the scene it was built from (`check_scene_files`): the manifest
 records the scene folder (``scene.dir``), the sha256 of its metadata files (the ingest stage's
 ``inputs``, `mapping.avd_files.metadata_files`) and their sizes and mtimes (``scene.files``,
-``{name: {bytes, mtime_ns}}``). `load_bundle` stats those files, hashes only those whose size or
-mtime differ (all of them for a bundle without ``scene.files``), and refuses a bundle whose scene
-changed, lost a file or is gone, unless told otherwise (``check_scene=False`` skips the check,
+``{name: {bytes, mtime_ns}}``), and size, mtime and sha256 of every frame an episode may read
+(``scene.frames``: depth and colour, `mapping.scene_files`). `load_bundle` stats those files,
+hashes only those whose size or mtime differ (all metadata files for a bundle without
+``scene.files``), and refuses a bundle whose scene changed, lost or gained a file or is gone,
+unless told otherwise (``check_scene=False`` skips the check,
 ``allow_stale_scene=True`` turns the refusal into a `StaleSceneWarning`).
 """
 
@@ -40,7 +42,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +55,7 @@ from common.json_files import read_json_object
 from mapping.grid import LabelledGrid
 from mapping.intrinsics import CameraIntrinsics
 from mapping.posegraph import PoseGraph
+from mapping.scene_files import FILES_KEY, check_frames, compare_files, file_stats, frame_records
 from mapping.visibility import VisibilityCache
 
 SCHEMA_VERSION = 1
@@ -208,13 +210,13 @@ def check_schema(manifest: dict[str, Any], where: Path) -> None:
 
 def scene_file_stats(paths: dict[str, Path]) -> dict[str, dict[str, int]]:
     """``{name: {"bytes", "mtime_ns"}}`` of the scene's metadata files (`metadata_files`), the
-    fingerprint `check_scene_files` compares before hashing. Take it before hashing the files, so
-    a file rewritten in between shows a newer mtime rather than a stale hash."""
-    out = {}
-    for name, p in paths.items():
-        st = os.stat(p)
-        out[name] = {"bytes": int(st.st_size), "mtime_ns": int(st.st_mtime_ns)}
-    return out
+    fingerprint `check_scene_files` compares before hashing (`mapping.scene_files.file_stats`)."""
+    return file_stats(paths)
+
+
+def scene_frame_records(scene_dir: Path, image_names: tuple[str, ...], previous: dict[str, Any] | None = None) -> dict[str, dict[str, Any]]:
+    """``scene.frames`` of a build (`mapping.scene_files.frame_records`, hashed with `sha256_file`)."""
+    return frame_records(scene_dir, image_names, sha256_file, previous)
 
 
 def _current_metadata_files(scene_dir: Path) -> dict[str, Path]:
@@ -224,11 +226,12 @@ def _current_metadata_files(scene_dir: Path) -> dict[str, Path]:
         return {n: scene_dir / n for n in METADATA_FILES if (scene_dir / n).is_file()}
 
 
-def check_scene_files(manifest: dict[str, Any], where: Path) -> str | None:
-    """Why the scene recorded in `manifest` no longer matches it (one line), or None if it does.
+def check_scene_files(manifest: dict[str, Any], where: Path, image_names: tuple[str, ...] = ()) -> str | None:
+    """Why the scene recorded in `manifest` no longer matches it (one line), or None if it does:
+    its metadata files, then the frames of `image_names` (`mapping.scene_files`).
 
     Sizes and mtimes first; a file whose size or mtime differ (or that has none recorded) is hashed
-    and compared with the ingest stage's recorded sha256, so a touched but unchanged file passes."""
+    and compared with the recorded sha256, so a touched but unchanged file passes."""
     scene = manifest.get("scene") or {}
     raw_dir = scene.get("dir")
     scene_dir = Path(raw_dir) if raw_dir else None
@@ -240,28 +243,10 @@ def check_scene_files(manifest: dict[str, Any], where: Path) -> str | None:
     hashes = ((manifest.get("stages") or {}).get("ingest") or {}).get("inputs") or {}
     # The ingest stage also keys on a bundle file (the refine stage's poses): not a scene file.
     hashes = {k: v for k, v in hashes.items() if k not in FILES.values()}
-    stats = scene.get("files") or {}
-    current = _current_metadata_files(scene_dir)
-    for name in sorted(set(hashes) | set(current)):
-        path = current.get(name)
-        if path is None:
-            return f"{where}: scene file {name} is gone since the build ({scene_dir}); rebuild with pomp-build-map"
-        if name not in hashes:
-            return f"{where}: scene file {name} appeared since the build ({scene_dir}); rebuild with pomp-build-map"
-        try:
-            st = os.stat(path)
-        except OSError:
-            return f"{where}: scene file {name} is gone since the build ({scene_dir}); rebuild with pomp-build-map"
-        rec = stats.get(name) or {}
-        if rec.get("bytes") == st.st_size and rec.get("mtime_ns") == st.st_mtime_ns:
-            continue
-        try:
-            same = sha256_file(path) == hashes[name]
-        except OSError as exc:
-            return f"{where}: scene file {name} cannot be read ({exc.strerror or exc}; {scene_dir})"
-        if not same:
-            return f"{where}: scene file {name} changed since the build ({scene_dir}); rebuild with pomp-build-map"
-    return None
+    stats = scene.get(FILES_KEY) or {}
+    recorded = {name: (sha, stats.get(name) or {}) for name, sha in hashes.items()}
+    why = compare_files(recorded, _current_metadata_files(scene_dir), sha256_file, where, scene_dir)
+    return why or check_frames(scene, scene_dir, image_names, sha256_file, where)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -311,7 +296,7 @@ def load_bundle(path: str | Path, *, check_scene: bool = True, allow_stale_scene
         raise BundleError(f"{root}: pose graph, cameras and visibility disagree on the poses")
     if not np.array_equal(vis.candidate_cells, grid.candidate_cells):
         raise BundleError(f"{root}: visibility columns are not the grid's candidate cells")
-    scene_warning = check_scene_files(manifest, root) if check_scene else None
+    scene_warning = check_scene_files(manifest, root, graph.image_names) if check_scene else None
     if scene_warning is not None:
         if not allow_stale_scene:
             raise BundleError(scene_warning)

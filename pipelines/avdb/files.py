@@ -13,19 +13,27 @@ success-set rule and sampled starts apply (`pipelines.avdb.success_set`,
   closest destination]}}``, in moves; AVD's evaluator scores exactly the starts listed here.
 
 Every file is optional. A file that is present is checked whole: one-line `DataError` naming the
-file and the entry for malformed JSON, a key that is no instance id, an instance the scene's
+file and the entry for malformed JSON, a key given twice, a key that is no instance id (in its
+canonical form: ``"5"``, never ``"05"`` or ``"٥"``), an instance the scene's
 ``instance_id_map.txt`` does not know, an image that is not the scene's, or a length that is no
-non-negative integer.
+non-negative integer, is not below the number of images, whose first number exceeds its second,
+or that is 0 for a start outside the instance's destination images. An instance the destinations
+file lists no images for, and a start the lengths file does not list, fall back to the derived
+rule and to breadth-first search (`pipelines.avdb.success_set`), and the report's Sources line
+says so (`pipelines.evaluation.sources`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 from common.errors import DataError
 from common.json_files import read_json_object
+from common.json_keys import check_unique_keys
+from mapping.bundle import sha256_file
 
 BENCHMARK_DIR = "AVDB"
 DESTINATIONS = "destination_images.json"
@@ -62,7 +70,10 @@ def benchmark_path(scene_dir: str | Path, name: str) -> Path:
 
 
 def _load(path: Path) -> dict[str, Any] | None:
-    return read_json_object(path, DataError, "benchmark file (an object keyed by instance id)")
+    data = read_json_object(path, DataError, "benchmark file (an object keyed by instance id)")
+    if data is not None:
+        check_unique_keys(path.read_text(encoding="utf-8"), DataError, path)
+    return data
 
 
 def _instance(key: Any, path: Path, instance_ids: set[int]) -> int:
@@ -86,11 +97,29 @@ def _images(value: Any, path: Path, where: str, images: set[str]) -> tuple[str, 
     return tuple(value)
 
 
-def _lengths(value: Any, path: Path, where: str) -> tuple[int, int]:
+def _lengths(value: Any, path: Path, where: str, n_images: int) -> tuple[int, int]:
+    """[to any destination, to the closest one]: integers in [0, `n_images`) (a shortest path
+    visits each pose once), the first no larger than the second."""
     ok = isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)
     if not ok:
         raise DataError(f"{path}: {where} is {value!r}, expected [moves to any destination, moves to the closest destination]")
+    if max(value) >= max(n_images, 1):
+        raise DataError(f"{path}: {where} is {value!r}: more moves than the scene has images ({n_images}), no shortest path")
+    if value[0] > value[1]:
+        raise DataError(f"{path}: {where} is {value!r}: the nearest destination cannot be farther than the closest one")
     return int(value[0]), int(value[1])
+
+
+def _check_lengths_against_destinations(files: dict[str, Any], path: Path) -> None:
+    """A start outside an instance's success set is at least one move from it."""
+    dests, lengths = files.get("destinations"), files.get("shortest_path_lengths")
+    if dests is None or lengths is None:
+        return
+    for iid, per_start in sorted(lengths.items()):
+        for start, (nearest, _) in sorted(per_start.items()):
+            if nearest < 1 and dests.get(iid) and start not in dests[iid]:
+                raise DataError(f"{path}: entry '{iid}' start {start!r} has length {nearest}, but the start is not among the "
+                                f"instance's destination images ({DESTINATIONS}): it is at least one move away")
 
 
 def read_benchmark_files(scene_dir: str | Path, images: set[str] | frozenset[str], instance_ids: set[int] | frozenset[int]) -> BenchmarkFiles:
@@ -112,8 +141,9 @@ def read_benchmark_files(scene_dir: str | Path, images: set[str] | frozenset[str
             if not isinstance(per_start, dict):
                 raise DataError(f"{path}: entry {k!r} is not an object {{start image: [lengths]}}")
             _images(list(per_start), path, f"entry {k!r}", images)
-            lengths[iid] = {s: _lengths(v, path, f"entry {k!r} start {s!r}") for s, v in per_start.items()}
+            lengths[iid] = {s: _lengths(v, path, f"entry {k!r} start {s!r}", len(images)) for s, v in per_start.items()}
         out["shortest_path_lengths"] = lengths
+        _check_lengths_against_destinations(out, path)
     return BenchmarkFiles(root, **out)
 
 
@@ -126,6 +156,22 @@ def _stat(path: Path) -> tuple[int, int] | None:
     except OSError:
         return None
     return st.st_size, st.st_mtime_ns
+
+
+@lru_cache(maxsize=256)
+def _sha256_by_stat(path: str, size: int, mtime_ns: int) -> str:
+    return sha256_file(path)
+
+
+def benchmark_file_hashes(scene_dir: str | Path) -> dict[str, str | None]:
+    """``{file name: sha256, None where absent}`` of a scene's AVDB files (what an episode's
+    provenance keys on), each hashed once per (size, mtime) in this process."""
+    out: dict[str, str | None] = {}
+    for name in FILES:
+        path = benchmark_path(scene_dir, name)
+        st = _stat(path) if path.is_file() else None
+        out[name] = None if st is None else _sha256_by_stat(str(path.resolve()), *st)
+    return out
 
 
 def scene_benchmark_files(scene) -> BenchmarkFiles:

@@ -30,6 +30,7 @@ edge) on the pose graph (`docking.path`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -39,7 +40,7 @@ from docking.path import UNREACHABLE, MoveGraph
 from mapping.avd import AvdScene
 from common.errors import DataError
 from mapping.posegraph import POMP_ACTIONS, PoseGraph
-from pipelines.avdb.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, BenchmarkFiles, scene_benchmark_files
+from pipelines.avdb.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, BenchmarkFiles, benchmark_path, scene_benchmark_files
 
 
 @dataclass(frozen=True)
@@ -61,8 +62,8 @@ class SuccessRuleConfig:
             raise ValueError(f"n_images must be >= 1, got {self.n_images}")
         if not 0.0 <= self.min_box_area_fraction <= 1.0:
             raise ValueError(f"min_box_area_fraction must lie in [0, 1], got {self.min_box_area_fraction}")
-        if self.max_centre_offset < 0.0:
-            raise ValueError(f"max_centre_offset must be >= 0, got {self.max_centre_offset}")
+        if not (math.isfinite(self.max_centre_offset) and self.max_centre_offset >= 0.0):
+            raise ValueError(f"max_centre_offset must be finite and >= 0 (1: anywhere in the image), got {self.max_centre_offset}")
 
 
 @dataclass(frozen=True)
@@ -187,13 +188,25 @@ class ShortestPaths:
 def shortest_paths(
     scene: AvdScene, pose_graph: PoseGraph, target_ids: frozenset[int], start: str, success: Iterable[str], move_graph: MoveGraph
 ) -> ShortestPaths:
-    """`ShortestPaths` of an episode: the scene's file where it lists the start, else searched."""
+    """`ShortestPaths` of an episode: the scene's file where it lists the start, else searched.
+
+    Where the file lists the start and the success set is the file's (``destination_images.json``),
+    its first number must not exceed the breadth-first distance on the pose graph (a longer
+    "shortest" path would score an agent's ASPPL above 1): a `DataError` naming the file, the
+    instance and the start otherwise."""
     files = scene_benchmark_files(scene)
-    listed = [files.shortest_path_lengths[i][start] for i in sorted(target_ids)
+    goals = list(success)
+    listed = [(i, files.shortest_path_lengths[i][start]) for i in sorted(target_ids)
               if files.shortest_path_lengths is not None and start in files.shortest_path_lengths.get(i, {})]
     if listed:
-        return ShortestPaths(min(v[0] for v in listed), min(v[1] for v in listed), files.source(SHORTEST_PATH_LENGTHS) or "")
-    goals = list(success)
+        nearest = min(v[0] for _, v in listed)
+        if goals and _from_benchmark(files, frozenset(target_ids)) == tuple(goals):
+            searched = shortest_path_length(pose_graph, start, goals, move_graph=move_graph)
+            if searched != UNREACHABLE and nearest > searched:
+                iid = min(i for i, v in listed if v[0] == nearest)
+                raise DataError(f"{benchmark_path(files.scene_dir, SHORTEST_PATH_LENGTHS)}: entry '{iid}' start {start!r} has length {nearest}, "
+                                f"but the pose graph reaches a destination image in {searched} moves")
+        return ShortestPaths(nearest, min(v[1] for _, v in listed), files.source(SHORTEST_PATH_LENGTHS) or "")
     if not goals:
         return ShortestPaths(UNREACHABLE, UNREACHABLE, "bfs")
     nearest = shortest_path_length(pose_graph, start, goals, move_graph=move_graph)

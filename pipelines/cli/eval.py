@@ -69,6 +69,8 @@ def command(
         restart=restart, success=success,
     )
     stale = f", {outcome.n_stale} of them stale (bundle, detector or config changed since they ran)" if outcome.n_stale else ""
+    if outcome.n_disagreed:
+        stale += f", {outcome.n_disagreed} of them rows that disagreed with their stored path"
     dropped = f"; {outcome.n_dropped} rows no longer planned dropped" if outcome.n_dropped else ""
     click.echo(f"{outcome.n_planned} episodes ({outcome.n_run} run{stale}, {outcome.n_resumed} resumed{dropped}) -> {outcome.report_dir}")
     for name in ("episodes", "results", "table", "sweep_csv", "sweep_png", "rrd"):

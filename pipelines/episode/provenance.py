@@ -6,9 +6,16 @@ hashes the *content* that produced the outcome, never a path or a name:
 - the map bundle's content (`bundle_content`): the schema version, the source, the sha256 of every
   file an episode reads (``posegraph.npz``, ``cameras.npz``, ``grid.npz``, ``visibility.npz``), and
   the inputs the bundle was built from (the scene's metadata files' hashes, which also fix the
-  ground-truth boxes, and the frames' fingerprint for an ``rgbd`` bundle, whose depth docking reads);
+  ground-truth boxes, the frames' fingerprint for an ``rgbd`` bundle, and the content of the depth
+  frames docking reads, as recorded in the manifest's ``scene.frames``, which `load_bundle` checks
+  against the scene folder: `mapping.scene_files`);
+- the colour frames' recorded content where the detector reads them (``torchscript:``);
 - the detector's content (`pipelines.episode.detectors.parse.DetectorSpec.fingerprint`: options,
   and the sha256 of a detections file or model, not their paths);
+- the scene's benchmark files (``AVDB/*.json``, `pipelines.avdb.files.benchmark_file_hashes`: the
+  success set and shortest path lengths come from them);
+- the method's code (`method_code`: the sha256 of the module that registers it and of the modules
+  of its own package that it imports; the shared planning and docking code is `RESULTS_VERSION`'s);
 - the target, start image, method, move budget and seed;
 - the resolved configs (planner, success-set rule, docking), so ``--set`` of a default value is the
   same episode and a changed default is not;
@@ -18,15 +25,22 @@ hashes the *content* that produced the outcome, never a path or a name:
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import importlib.util
+import sys
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from mapping.avd_files import DEPTH_DIR, RGB_DIR
 from mapping.bundle import FILES, read_manifest
+from mapping.scene_files import FRAMES_KEY, frames_digest
 from common.config import canonical_json, to_dict
 from common.errors import BundleError
+from pipelines.avdb.files import benchmark_file_hashes
 from pipelines.episode.detectors.parse import parse_detector_spec
+from pipelines.episode.registry import method as registered_method
 from pipelines.episode.settings import EpisodeSettings
 from pipelines.episode.spec import EpisodeSpec
 
@@ -52,25 +66,81 @@ def bundle_content(manifest: dict[str, Any]) -> dict[str, Any]:
         "outputs": outputs,
         "inputs": {name: stages[name].get("inputs") for name in INPUT_STAGES if name in stages},
         "visibility_config": stages.get("visibility", {}).get("config_hash"),
+        "depth_frames": frames_digest((manifest.get("scene") or {}).get(FRAMES_KEY), DEPTH_DIR),
     }
 
 
 @lru_cache(maxsize=32)
-def _bundle_hash(manifest_path: str, size: int, mtime_ns: int) -> str:
+def _bundle_record(manifest_path: str, size: int, mtime_ns: int) -> tuple[str, str | None, str]:
     manifest = read_manifest(Path(manifest_path).parent)
     if manifest is None:
         raise BundleError(f"{Path(manifest_path).parent}: not a map bundle (no manifest.json)")
-    return hashlib.sha256(canonical_json(bundle_content(manifest)).encode()).hexdigest()
+    scene = manifest.get("scene") or {}
+    content = hashlib.sha256(canonical_json(bundle_content(manifest)).encode()).hexdigest()
+    return content, frames_digest(scene.get(FRAMES_KEY), RGB_DIR), str(scene.get("dir", ""))
 
 
-def bundle_hash(bundle_dir: str | Path) -> str:
-    """sha256 of `bundle_content` of a bundle (read once per manifest version in this process)."""
+def bundle_record(bundle_dir: str | Path) -> tuple[str, str | None, str]:
+    """(sha256 of `bundle_content`, the recorded colour frames' digest or None, the scene folder)
+    of a bundle, read once per manifest version in this process."""
     path = Path(bundle_dir).resolve() / "manifest.json"
     try:
         st = path.stat()
     except OSError:
         raise BundleError(f"{Path(bundle_dir)}: not a map bundle (no manifest.json)") from None
-    return _bundle_hash(str(path), st.st_size, st.st_mtime_ns)
+    return _bundle_record(str(path), st.st_size, st.st_mtime_ns)
+
+
+def bundle_hash(bundle_dir: str | Path) -> str:
+    """sha256 of `bundle_content` of a bundle (read once per manifest version in this process)."""
+    return bundle_record(bundle_dir)[0]
+
+
+def _imported_modules(tree: ast.AST, module: str) -> set[str]:
+    """Absolute names a module's imports name (``from P import m`` also as ``P.m``)."""
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = importlib.util.resolve_name("." * node.level + base, module.rpartition(".")[0] or module)
+            out |= {base} | {f"{base}.{a.name}" for a in node.names}
+    return out
+
+
+def _module_file(name: str) -> Path | None:
+    mod = sys.modules.get(name)
+    origin = getattr(mod, "__file__", None) if mod is not None else None
+    if origin is None:
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            return None
+        origin = spec.origin if spec is not None else None
+    return Path(origin) if origin and Path(origin).is_file() else None
+
+
+@lru_cache(maxsize=64)
+def method_code(name: str) -> str:
+    """sha256 of a method's code: the source of the module that registers it and of every module
+    of that module's package it imports, transitively (for the built-ins, `pipelines.methods`;
+    for a plug-in, its own package), as canonical JSON ``{module: sha256}``."""
+    top = registered_method(name).make_policy.__module__
+    package = top.rpartition(".")[0]
+    files: dict[str, str] = {}
+    todo = [top]
+    while todo:
+        mod = todo.pop()
+        path = _module_file(mod)
+        if mod in files or path is None:
+            continue
+        data = path.read_bytes()
+        files[mod] = hashlib.sha256(data).hexdigest()
+        if package:
+            todo += sorted(m for m in _imported_modules(ast.parse(data), mod) if m.startswith(package + "."))
+    return hashlib.sha256(canonical_json(files).encode()).hexdigest()
 
 
 @lru_cache(maxsize=64)
@@ -81,10 +151,15 @@ def resolved_configs(settings: EpisodeSettings) -> dict[str, Any]:
 
 def provenance(spec: EpisodeSpec) -> dict[str, Any]:
     """Everything `provenance_key` hashes, as plain data (see the module docstring)."""
+    bundle, rgb_frames, scene_dir = bundle_record(spec.bundle_dir)
+    detector = parse_detector_spec(spec.detector)
     return {
         "results_version": RESULTS_VERSION,
-        "bundle": bundle_hash(spec.bundle_dir),
-        "detector": parse_detector_spec(spec.detector).fingerprint(),
+        "bundle": bundle,
+        "rgb_frames": rgb_frames if detector.reads_rgb else None,
+        "benchmark_files": benchmark_file_hashes(scene_dir),
+        "method_code": method_code(spec.method),
+        "detector": detector.fingerprint(),
         "target": spec.target,
         "start_image": spec.start_image,
         "method": spec.method,

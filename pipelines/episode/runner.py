@@ -18,6 +18,7 @@ import numpy as np
 
 from common.atomic import atomic_path, atomic_write_json
 from common.output_dir import OutputError, os_reason, output_dir
+from mapping.avd import AvdScene
 from pipelines.avdb.metrics import compute_metrics, eat_succeeds
 from pipelines.episode.context import EpisodeContext, bundle_and_scene
 from pipelines.episode.detectors import Detection
@@ -96,8 +97,13 @@ def play_episode(spec: EpisodeSpec, logger: Any = None) -> Episode:
 def eat_success(ctx: EpisodeContext, final_image: str, detections: list[Detection]) -> bool:
     """EAT's criterion at the final frame: the detector's best box there (the agent's proposal)
     overlaps a ground-truth box of the target with IoU > 0.3 (`pipelines.avdb.metrics`)."""
+    return eat_success_at(ctx.scene, ctx.target_ids, final_image, detections)
+
+
+def eat_success_at(scene: AvdScene, target_ids: frozenset[int], final_image: str, detections: list[Detection]) -> bool:
+    """`eat_success` given the scene and the target's ids."""
     proposed = detections[0].box_xyxy if detections else None  # detectors report best first
-    truth = [(b.xmin, b.ymin, b.xmax, b.ymax) for b in ctx.scene.image(final_image).boxes if b.instance_id in ctx.target_ids]
+    truth = [(b.xmin, b.ymin, b.xmax, b.ymax) for b in scene.image(final_image).boxes if b.instance_id in target_ids]
     return eat_succeeds(proposed, truth)
 
 

@@ -6,6 +6,7 @@ the same provenance (`pipelines.evaluation.executors`), keep every finished row
 
 from __future__ import annotations
 
+import hashlib
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from pipelines.evaluation.plan import PlannedEpisode, canonical_sweep, plan_epis
 from pipelines.evaluation.protocols import SceneInfo, scene_info, starts_source
 from pipelines.evaluation.report import ReportContext, write_report
 from pipelines.evaluation.report_dir import open_report_dir
+from pipelines.evaluation.sources import scene_sources
 
 Runner = Callable[[EpisodeSpec], EpisodeResult]
 
@@ -46,6 +48,8 @@ class EvalOutcome:
         n_resumed: finished rows reused (same episode, same provenance).
         n_stale: rows of planned episodes whose provenance changed (re-run; counted in `n_run`).
         n_dropped: rows of episodes this evaluation no longer plans (dropped from episodes.csv).
+        n_disagreed: rows with the planned provenance whose outcome does not follow from their
+            stored path (`pipelines.evaluation.row_check`; re-run, counted in `n_run`).
     """
 
     report_dir: Path
@@ -56,6 +60,7 @@ class EvalOutcome:
     files: dict[str, Path]
     n_stale: int = 0
     n_dropped: int = 0
+    n_disagreed: int = 0
 
 
 @dataclass
@@ -66,21 +71,40 @@ class Resume:
     todo: list[PlannedEpisode]
     n_stale: int
     n_dropped: int
+    n_disagreed: int = 0
 
 
-def classify_rows(rows: dict[str, dict[str, str]], plan: Sequence[PlannedEpisode], provenance: dict[str, str]) -> Resume:
-    """Reuse a stored row only when its episode is planned and its provenance is the one planned."""
-    finished, todo, stale = {}, [], 0
+RowCheck = Callable[[EpisodeSpec, str, dict[str, str]], "str | None"]
+
+
+def classify_rows(rows: dict[str, dict[str, str]], plan: Sequence[PlannedEpisode], provenance: dict[str, str],
+                  check: RowCheck | None = None) -> Resume:
+    """Reuse a stored row only when its episode is planned, its provenance is the one planned, it
+    holds no NUL byte, and `check` (the reason a row disagrees with its stored path, None if it
+    does not) passes it."""
+    finished, todo, stale, disagreed = {}, [], 0, 0
     for p in plan:
         key = p.spec.key()
         row = rows.get(key)
         if row is not None and row["provenance"] == provenance[key]:
-            finished[key] = row
+            bad = any("\0" in v for v in row.values()) or (check is not None and check(p.spec, p.scene, row) is not None)
+            if not bad:
+                finished[key] = row
+                continue
+            disagreed += 1
         else:
             stale += row is not None
-            todo.append(p)
+        todo.append(p)
     planned = {p.spec.key() for p in plan}
-    return Resume(finished, todo, stale, sum(k not in planned for k in rows))
+    return Resume(finished, todo, stale, sum(k not in planned for k in rows), disagreed)
+
+
+def planned_provenance(key: str, p: PlannedEpisode) -> str:
+    """An episode's provenance key with what the plan adds to it: the EAT list rows it was read
+    from (`PlannedEpisode.eat_list`); `key` itself when there are none."""
+    if p.eat_list is None:
+        return key
+    return hashlib.sha256(f"{key}:eat_list={p.eat_list}".encode()).hexdigest()[:16]
 
 
 def report_context(infos: Sequence[SceneInfo], plan: Sequence[PlannedEpisode], protocol: str, config: EvalConfig) -> ReportContext:
@@ -88,13 +112,21 @@ def report_context(infos: Sequence[SceneInfo], plan: Sequence[PlannedEpisode], p
     files use (an EAT group's smallest id)."""
     groups = load_manifest("eat")["equivalence_groups"]
     by_scene = {i.scene: i for i in infos}
-    sources = {i.scene: {**i.benchmark_sources, "starts": starts_source(protocol, i, config.protocol)} for i in infos}
+    use_files = config.success_rule.use_benchmark_files
+    sources = {i.scene: {**scene_sources(i, plan, use_files), "starts": starts_source(protocol, i, config.protocol)} for i in infos}
     ids = {}
     for p in plan:
         info = by_scene[p.scene]
         t = p.spec.target
         ids[(p.scene, t)] = info.instance_ids[t] if t in info.instance_ids else min(int(i) for i in groups[t])
     return ReportContext(sources, ids)
+
+
+def _default_row_check(spec: EpisodeSpec, scene: str, row: dict[str, str]) -> str | None:
+    """`pipelines.evaluation.row_check.row_disagreement` (imported when rows are checked)."""
+    from pipelines.evaluation.row_check import row_disagreement
+
+    return row_disagreement(spec, scene, row)
 
 
 def _progress(total: int, initial: int, enabled: bool):
@@ -176,12 +208,13 @@ def evaluate(
     plan = plan_episodes(infos, protocol, methods, detector, sweep, episodes, seed, config)
     prov = provenance or ContentProvenance()
     prov.check([p.spec for p in plan])
-    keys = {p.spec.key(): prov.key(p.spec) for p in plan}
+    keys = {p.spec.key(): planned_provenance(prov.key(p.spec), p) for p in plan}
+    check = _default_row_check if provenance is None else getattr(provenance, "check_row", None)
     experiment = Experiment(protocol, tuple(methods), detector, canonical_sweep(sweep), episodes, seed, success, tuple(i.bundle_dir for i in infos), config)
     context = report_context(infos, plan, protocol, config)
     with open_report_dir(report_dir, experiment.settings(), restart) as out:
         store = EpisodeStore(out / "episodes.csv")
-        resume = classify_rows(store.load(), plan, keys)
+        resume = classify_rows(store.load(), plan, keys, check)
         bar = _progress(len(plan), len(resume.finished), progress)
         try:
             _run_missing(resume.todo, store, resume.finished, keys, runner, executor, workers, ray_address, config, bar)
@@ -195,4 +228,4 @@ def evaluate(
     files["episodes"] = out / "episodes.csv"
     files["config"] = out / "config.json"
     n_run = len(resume.todo)
-    return EvalOutcome(out, len(plan), n_run, len(plan) - n_run, results, files, resume.n_stale, resume.n_dropped)
+    return EvalOutcome(out, len(plan), n_run, len(plan) - n_run, results, files, resume.n_stale, resume.n_dropped, resume.n_disagreed)

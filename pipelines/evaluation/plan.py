@@ -20,7 +20,7 @@ from pipelines.episode.detectors.parse import parse_detector_spec
 from pipelines.episode.registry import names as method_names
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.evaluation.config import SWEEPS, EvalConfig
-from pipelines.evaluation.protocols import PROTOCOLS, ProtocolEpisode, SceneInfo, derive_seed, protocol_episodes, sample_episodes
+from pipelines.evaluation.protocols import PROTOCOLS, ProtocolEpisode, SceneInfo, derive_seed, eat_list_digest, protocol_episodes, sample_episodes
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,9 @@ class PlannedEpisode:
     ratio: float | None = None
     kind: str | None = None
     """The sweep kind (`SWEEPS`) it was planned under, None without a sweep."""
+    eat_list: str | None = None
+    """`pipelines.evaluation.protocols.eat_list_digest` of the EAT list rows it was read from
+    (``eat`` protocol), part of its provenance; None otherwise."""
 
     def sort_key(self) -> tuple:
         s = self.spec
@@ -105,6 +108,9 @@ def plan_episodes(
     bad = [m for m in methods if m not in method_names()]
     if bad or not methods:
         raise PompError(f"method {bad[0] if bad else ''!r} is not one of {list(method_names())}")
+    twice = sorted({m for m in methods if list(methods).count(m) > 1})
+    if twice:
+        raise PompError(f"--methods names {twice[0]!r} twice")
     kinds = sweep_kinds(sweep)
     model = sweep_noise_model(detector) if kinds else None
     names = [i.scene for i in infos]
@@ -112,6 +118,7 @@ def plan_episodes(
     if dup:
         raise PompError(f"scene {dup[0]!r} is given by more than one bundle")
     by_scene = {i.scene: i for i in infos}
+    eat_lists = {i.scene: eat_list_digest(i, config.protocol) for i in infos} if protocol == "eat" else {}
     triples: list[ProtocolEpisode] = []
     for info in infos:
         eps = protocol_episodes(protocol, info, config.protocol, seed)
@@ -132,5 +139,5 @@ def plan_episodes(
             det = detector if kind is None or ratio is None else sweep_detector(kind, ratio, seed if model == NOISE_MODELS[0] else ep_seed, model or "")
             for m in methods:
                 spec = EpisodeSpec(info.bundle_dir, t.target, t.start_image, m, det, max_steps, ep_seed, settings)
-                plan.append(PlannedEpisode(spec, info.scene, info.difficulty, ratio, kind))
+                plan.append(PlannedEpisode(spec, info.scene, info.difficulty, ratio, kind, eat_lists.get(info.scene)))
     return sorted(plan, key=PlannedEpisode.sort_key)

@@ -21,7 +21,9 @@ so the same seed gives the same episode list on every machine.
 from __future__ import annotations
 
 import csv
+import difflib
 import hashlib
+import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +66,10 @@ class ProtocolConfig:
         for name in ("eat_max_steps", "avdb_max_steps", "starts_per_target"):
             if not 1 <= getattr(self, name) <= MAX_COUNT:
                 raise ValueError(f"{name} must be in [1, {MAX_COUNT}], got {getattr(self, name)}")
+        lists = sorted(load_manifest("eat")["episode_files"])
+        if self.eat_episode_list not in lists:
+            near = difflib.get_close_matches(self.eat_episode_list, lists, n=1, cutoff=0.0)
+            raise ValueError(f"eat_episode_list {self.eat_episode_list!r} is not one of {lists}" + (f"; did you mean {near[0]!r}?" if near else ""))
 
     def max_steps(self, protocol: str) -> int:
         return self.eat_max_steps if protocol == "eat" else self.avdb_max_steps
@@ -86,6 +92,10 @@ class SceneInfo:
         initial_positions: ``AVDB/AOS_initial_positions.json`` by instance name, or None.
         benchmark_sources: where the success set and the shortest path lengths come from
             (``success_set``, ``shortest_path_lengths``: an ``AVDB/`` file or how they are derived).
+        destination_ids: the instance ids ``AVDB/destination_images.json`` lists images for (a
+            target none of whose ids it lists falls back to the derived rule), None without the file.
+        listed_starts: the (instance id, start image) pairs ``AVDB/shortest_path_lengths.json``
+            lists (any other start falls back to breadth-first search), None without the file.
     """
 
     bundle_dir: str
@@ -98,6 +108,8 @@ class SceneInfo:
     instance_ids: dict[str, int] = field(default_factory=dict)
     initial_positions: dict[str, tuple[str, ...]] | None = None
     benchmark_sources: dict[str, str] = field(default_factory=dict)
+    destination_ids: frozenset[int] | None = None
+    listed_starts: frozenset[tuple[int, str]] | None = None
 
 
 @dataclass(frozen=True, order=True)
@@ -148,6 +160,9 @@ def scene_info_from_scene(bundle_dir: str | Path, scene_dir: str | Path, image_n
         images_showing={k: frozenset(v) for k, v in showing.items()},
         instance_ids=dict(scene.instance_ids),
         initial_positions=initial,
+        destination_ids=None if files.destinations is None else frozenset(i for i, ims in files.destinations.items() if ims),
+        listed_starts=None if files.shortest_path_lengths is None
+        else frozenset((i, s) for i, per in files.shortest_path_lengths.items() for s in per),
         benchmark_sources={
             "success_set": files.source(DESTINATIONS) or "derived rule (pipelines/avdb/success_set.py)",
             "shortest_path_lengths": files.source(SHORTEST_PATH_LENGTHS) or "breadth-first search over the pose graph",
@@ -183,7 +198,8 @@ def eat_target_name(instance: str, instance_ids: dict[str, int]) -> str:
 
 
 def read_eat_list(avd_root: Path, which: str = "exploration") -> list[tuple[str, str, str]]:
-    """Rows (scene, target instance, start image) of an EAT test list under `avd_root`."""
+    """Rows (scene, target instance, start image) of an EAT test list under `avd_root` (UTF-8, a
+    byte-order mark allowed); `DataError` naming the file and line for anything else."""
     manifest = load_manifest("eat")
     files = manifest["episode_files"]
     if which not in files:
@@ -191,14 +207,26 @@ def read_eat_list(avd_root: Path, which: str = "exploration") -> list[tuple[str,
     path = avd_root / files[which]
     if not path.is_file():
         raise DataError(f"{path}: EAT episode list not found (set POMP_AVD_ROOT to the AVD root)")
+    return read_eat_list_file(path)
+
+
+def read_eat_list_file(path: Path) -> list[tuple[str, str, str]]:
+    """The rows of one EAT list file (see `read_eat_list`)."""
+    header = load_manifest("eat")["csv_columns"][0]
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = path.read_bytes()[: exc.start].count(b"\n") + 1
+        raise DataError(f"{path}:{line}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read the EAT episode list ({exc.strerror or exc})") from None
     rows = []
-    with path.open(newline="") as fh:
-        for i, row in enumerate(csv.reader(fh)):
-            if not row or row[0].strip() == manifest["csv_columns"][0]:
-                continue
-            if len(row) != 3:
-                raise DataError(f"{path}:{i + 1}: expected scene,target,start_image; got {row}")
-            rows.append((row[0].strip(), row[1].strip(), row[2].strip()))
+    for i, row in enumerate(csv.reader(io.StringIO(text, newline=""))):
+        if not row or row[0].strip() == header:
+            continue
+        if len(row) != 3:
+            raise DataError(f"{path}:{i + 1}: expected scene,target,start_image; got {row}")
+        rows.append((row[0].strip(), row[1].strip(), row[2].strip()))
     return rows
 
 
@@ -209,13 +237,35 @@ def _eat_roots(info: SceneInfo) -> list[Path]:
     return [r for i, r in enumerate(roots) if r not in roots[:i]]
 
 
-def _eat_listed(info: SceneInfo, cfg: ProtocolConfig) -> list[tuple[str, str, str]]:
-    """The EAT list's rows of this scene (empty if no list under the AVD roots covers it)."""
+def _eat_list_path(info: SceneInfo, cfg: ProtocolConfig) -> Path | None:
+    """The EAT list file `cfg` names under the first AVD root that has it, None if none does."""
     for root in _eat_roots(info):
-        path = root / load_manifest("eat")["episode_files"].get(cfg.eat_episode_list, "")
+        path = root / load_manifest("eat")["episode_files"][cfg.eat_episode_list]
         if path.is_file():
-            return [r for r in read_eat_list(root, cfg.eat_episode_list) if r[0] == info.scene]
-    return []
+            return path
+    return None
+
+
+def _eat_listed(info: SceneInfo, cfg: ProtocolConfig) -> list[tuple[str, str, str]]:
+    """The EAT list's rows of this scene (empty if no list under the AVD roots covers it); a row
+    whose target is not an instance of the scene (``instance_id_map.txt``) is a `DataError`."""
+    path = _eat_list_path(info, cfg)
+    if path is None:
+        return []
+    rows = [r for r in read_eat_list_file(path) if r[0] == info.scene]
+    unknown = sorted({t for _, t, _ in rows if t not in info.instance_ids})
+    if unknown:
+        raise DataError(f"{path}: target {unknown[0]!r} of scene {info.scene!r} is not an instance of the scene (instance_id_map.txt)")
+    return rows
+
+
+def eat_list_digest(info: SceneInfo, cfg: ProtocolConfig = ProtocolConfig()) -> str | None:
+    """sha256 of the EAT list's rows of this scene (what the ``eat`` episodes of the scene were
+    read from, part of their provenance), None where no list covers the scene."""
+    rows = _eat_listed(info, cfg)
+    if not rows:
+        return None
+    return hashlib.sha256(json.dumps(rows, separators=(",", ":")).encode()).hexdigest()
 
 
 def starts_source(protocol: str, info: SceneInfo, cfg: ProtocolConfig = ProtocolConfig()) -> str:

@@ -104,8 +104,12 @@ def _plain(data: Any) -> str:
     return json.dumps(data, sort_keys=True, separators=(",", ":"))
 
 
-def _without_file_stats(manifest: dict[str, Any]) -> dict[str, Any]:
-    scene = {k: v for k, v in (manifest.get("scene") or {}).items() if k != "files"}
+def _without_file_stats(manifest: dict[str, Any], frames_known: bool = True) -> dict[str, Any]:
+    """`manifest` less the scene files' sizes and mtimes (the frames' hashes stay, unless the other
+    manifest of the comparison predates them: not `frames_known`)."""
+    scene = {k: v for k, v in (manifest.get("scene") or {}).items() if k not in ("files", "frames")}
+    if frames_known:
+        scene["frames"] = {n: r.get("sha256") for n, r in ((manifest.get("scene") or {}).get("frames") or {}).items() if isinstance(r, dict)}
     return {**manifest, "scene": scene}
 
 
@@ -185,15 +189,20 @@ class StageCache:
     def finish(self) -> None:
         """Mark the manifest complete and save it, unless the directory already holds exactly it.
         When only the scene files' sizes/mtimes differ (a touched scene, a bundle from before they
-        were recorded) and the manifest cannot be written, it is left as it is: the bundle is up to
-        date, and `load_bundle` hashes the files whose fingerprint it does not know."""
+        were recorded, or from before the frames were) and the manifest cannot be written, it is
+        left as it is: the bundle is up to date, and `load_bundle` hashes the files whose
+        fingerprint it does not know."""
         self.manifest["complete"] = True
         if self.on_disk == _plain(self.manifest):
             return
         try:
             self.save()
         except BundleError:
-            if self.on_disk is None or _plain(_without_file_stats(json.loads(self.on_disk))) != _plain(_without_file_stats(self.manifest)):
+            if self.on_disk is None:
+                raise
+            old = json.loads(self.on_disk)
+            known = isinstance((old.get("scene") or {}).get("frames"), dict)
+            if _plain(_without_file_stats(old, known)) != _plain(_without_file_stats(self.manifest, known)):
                 raise
 
     def abandon(self) -> None:

@@ -29,9 +29,9 @@ from typing import Any
 from mapping.avd import AvdScene, load_scene
 from mapping.avd_files import metadata_files
 from mapping.build_config import BuildConfig
-from mapping.bundle import FILES, SCHEMA_VERSION, MapBundle, file_record, load_bundle, scene_file_stats
+from mapping.bundle import FILES, SCHEMA_VERSION, MapBundle, file_record, load_bundle, read_manifest, scene_file_stats, scene_frame_records
 from common.config import to_dict
-from common.errors import DataError
+from common.errors import BundleError, DataError
 from mapping.grid import LABEL_MEANINGS
 from mapping.memory import memory_budget_bytes
 from mapping.posegraph import PoseGraph
@@ -76,9 +76,11 @@ def resolve_source(scene: AvdScene, source: str) -> str:
     return source
 
 
-def _manifest_header(scene: AvdScene, scene_dir: Path, source: str, files: dict[str, dict[str, int]]) -> dict[str, Any]:
+def _manifest_header(scene: AvdScene, scene_dir: Path, source: str, files: dict[str, dict[str, int]],
+                     frames: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The manifest's keys that describe the bundle as a whole, known before any stage runs;
-    `files` is `scene_file_stats` of the scene's metadata files (`mapping.bundle.check_scene_files`)."""
+    `files` is `scene_file_stats` of the scene's metadata files and `frames` the records of its
+    frames (`scene_frame_records`), both compared by `mapping.bundle.check_scene_files`."""
     return {
         "schema_version": SCHEMA_VERSION,
         "scene": {
@@ -87,6 +89,7 @@ def _manifest_header(scene: AvdScene, scene_dir: Path, source: str, files: dict[
             "n_images": len(scene.images),
             "intrinsics_source": scene.intrinsics_source,
             "files": files,
+            "frames": frames,
         },
         "source": source,
         "source_note": "grid from the pose graph alone: free space around the viewpoints, a candidate band, the rest occluding; no reconstruction"
@@ -102,6 +105,19 @@ def _manifest_header(scene: AvdScene, scene_dir: Path, source: str, files: dict[
         "units": {"length": "m", "angle": "rad", "time": "s", "depth_png": "mm"},
         "label_meanings": LABEL_MEANINGS,
     }
+
+
+def _previous_frames(out_dir: Path, scene_dir: Path) -> dict[str, Any] | None:
+    """The frame records of the bundle already in `out_dir` when it was built from this scene
+    folder (their hashes are reused for frames whose size and mtime are unchanged), else None."""
+    try:
+        old = read_manifest(out_dir) if out_dir.is_dir() else None
+    except BundleError:
+        return None  # StageCache.prepare reports it
+    scene = (old or {}).get("scene") or {}
+    if scene.get("dir") != str(scene_dir.resolve()) or not isinstance(scene.get("frames"), dict):
+        return None
+    return scene["frames"]
 
 
 def build_map(
@@ -140,7 +156,9 @@ def build_map(
 
     cache = StageCache(out_dir, force)
     # Sizes and mtimes before the ingest stage hashes the files (see mapping.bundle.scene_file_stats).
-    cache.prepare(_manifest_header(scene, scene_dir, src, scene_file_stats(metadata_files(scene.root))))
+    files = scene_file_stats(metadata_files(scene.root))
+    frames = scene_frame_records(scene.root, graph.image_names, _previous_frames(out_dir, scene_dir))
+    cache.prepare(_manifest_header(scene, scene_dir, src, files, frames))
     try:
         _run_stages(cache, scene, graph, config, src, rrd, prog, read_seconds, truth, warnings)
         cache.manifest["warnings"] = warnings

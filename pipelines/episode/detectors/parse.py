@@ -71,6 +71,11 @@ class DetectorSpec:
     path: Path | None
     options: dict[str, Any]
 
+    @property
+    def reads_rgb(self) -> bool:
+        """Whether the detector reads the colour frames (a model does; the others read boxes)."""
+        return self.kind == "torchscript"
+
     def fingerprint(self) -> str:
         """What the detections depend on, as a string: the options, and for a file or a model the
         sha256 of its bytes (never its path), so a changed file is a different detector and a
