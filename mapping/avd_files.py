@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from common.errors import DataError
+from common.json_keys import unique_keys
 from mapping.intrinsics import CameraIntrinsics
 from mapping.posegraph import ACTION_NAMES
 
@@ -75,7 +76,7 @@ def _read_json(path: Path) -> Any:
     except (OSError, UnicodeDecodeError) as exc:
         raise DataError(f"{path}: cannot read ({exc})") from None
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=unique_keys(DataError, path))
     except json.JSONDecodeError as exc:
         raise DataError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
 

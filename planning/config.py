@@ -16,11 +16,20 @@ from mapping.posegraph import ACTION_NAMES, POMP_ACTIONS
 
 
 #: Bounds that keep a planning step within memory and time a machine has (a step keeps one tree
-#: node per simulation, ~150 bytes each, and the particle belief 8 bytes per particle).
+#: node per simulation, ~150 bytes each, and the particle belief 8 bytes per particle). A
+#: simulation's depth (`SearchConfig.horizon`) sizes the search's path buffers, 24 bytes per depth
+#: step (2.4 MB at `MAX_DEPTH`), and every simulation may roll out that deep, one simulated move
+#: per step: at `MAX_DEPTH` x 1024 simulations a planning step already makes 10^8 moves, so a
+#: deeper horizon buys nothing but time (and a horizon of 10^12, as gamma -> 1 with a tiny
+#: epsilon implies, would ask for terabytes). A planning step's time budget beyond a minute would
+#: make an episode of 100 moves take hours.
 MAX_SIMULATIONS = 1_000_000
-MAX_TIME_BUDGET_S = 3600.0
+MAX_TIME_BUDGET_S = 60.0
 MAX_DEPTH = 100_000
 MAX_PARTICLES = 10_000_000
+#: Largest reward magnitude: the search sums discounted rewards over up to `MAX_DEPTH` steps in
+#: float64, and UCB1's constant is their range, so rewards stay far from overflow.
+MAX_REWARD = 1e12
 
 
 @dataclass(frozen=True)
@@ -31,11 +40,13 @@ class SearchConfig:
     """Simulations per planning step (used when `time_budget_s` is unset), count, at most
     `MAX_SIMULATIONS` (each simulation adds a tree node of ~150 bytes that the step keeps)."""
     time_budget_s: float | None = None
-    """If set, search for this long per planning step instead of `n_simulations`, seconds."""
+    """If set, search for this long per planning step instead of `n_simulations`, seconds, at most
+    `MAX_TIME_BUDGET_S`."""
     gamma: float = 0.97
     """Discount factor per step, unitless in (0, 1]."""
     epsilon: float = 0.01
-    """Simulations (tree and rollout) stop at the first depth d with gamma^d < epsilon, unitless."""
+    """Simulations (tree and rollout) stop at the first depth d with gamma^d < epsilon, unitless;
+    without `max_depth`, that depth (about log(epsilon) / log(gamma)) must be at most `MAX_DEPTH`."""
     max_depth: int | None = None
     """Optional cap on that depth, steps (None: only epsilon bounds it)."""
     exploration_constant: float | None = None
@@ -54,6 +65,11 @@ class SearchConfig:
             raise ValueError(f"epsilon must be in (0, 1), got {self.epsilon}")
         if self.gamma == 1 and self.max_depth is None:
             raise ValueError("gamma = 1 needs max_depth (epsilon alone never stops a simulation)")
+        if self.max_depth is None and 0 < self.gamma < 1 and 0 < self.epsilon < 1 and math.log(self.epsilon) / math.log(self.gamma) > MAX_DEPTH:
+            depth = math.log(self.epsilon) / math.log(self.gamma)
+            raise ValueError(f"gamma={self.gamma!r} with epsilon={self.epsilon!r} implies simulations {depth:.3g} steps deep "
+                             f"(log(epsilon)/log(gamma)), more than {MAX_DEPTH} (each step holds 24 bytes of search path and costs a "
+                             "simulated move): raise epsilon, lower gamma or set max_depth")
         if self.max_depth is not None and not 1 <= self.max_depth <= MAX_DEPTH:
             raise ValueError(f"max_depth must be in [1, {MAX_DEPTH}], got {self.max_depth}")
         if self.exploration_constant is not None and not (math.isfinite(self.exploration_constant) and self.exploration_constant >= 0):
@@ -73,6 +89,12 @@ class RewardConfig:
     revisit_reward: float = -10.0
     """Reward of a move to a pose already visited in this run (replaces `step_reward`); a blocked
     move stays in place, so it is a revisit too."""
+
+    def __post_init__(self) -> None:
+        for name in ("found_reward", "step_reward", "revisit_reward"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > MAX_REWARD:
+                raise ValueError(f"{name} must be a finite number of magnitude at most {MAX_REWARD:g}, got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import DataError
+from common.json_keys import unique_keys
 from pipelines.avdb.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, read_benchmark_files
 
 #: AVD's action ids of the AOS format.
@@ -60,17 +61,21 @@ def read_aos_file(path: str | Path) -> dict[str, dict[str, dict[str, list[int]]]
     """A model-output file, checked for shape (`DataError` naming the entry)."""
     p = Path(path)
     try:
-        data = json.loads(p.read_text())
+        data = json.loads(p.read_text(encoding="utf-8"), object_pairs_hook=unique_keys(DataError, p))
     except FileNotFoundError:
         raise DataError(f"{p}: paths file not found") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DataError(f"{p}: not a readable JSON file ({exc})".splitlines()[0]) from None
     if not isinstance(data, dict):
         raise DataError(f"{p}: expected {{scene: {{instance id: {{start image: [action ids]}}}}}}")
+    if not any(data.values()):
+        raise DataError(f"{p}: holds no paths (expected {{scene: {{instance id: {{start image: [action ids]}}}}}})")
     for scene, per_id in data.items():
         if not isinstance(per_id, dict):
             raise DataError(f"{p}: scene {scene!r} is not an object keyed by instance id")
         for iid, per_start in per_id.items():
+            if not (iid.isascii() and iid.isdigit() and str(int(iid)) == iid):
+                raise DataError(f"{p}: {scene}/{iid}: not an instance id in canonical form (digits 0-9, no leading zero: one instance, one key)")
             if not isinstance(per_start, dict):
                 raise DataError(f"{p}: {scene}/{iid} is not an object keyed by start image")
             for start, actions in per_start.items():
@@ -80,12 +85,12 @@ def read_aos_file(path: str | Path) -> dict[str, dict[str, dict[str, list[int]]]
 
 
 def _move_pointers(scene_dir: Path) -> dict[str, dict[str, str]]:
-    path = scene_dir / "annotations.json"
-    try:
-        ann = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{path}: not a readable JSON file ({exc})".splitlines()[0]) from None
-    return {name: {a: str(entry.get(a, "")) for a in AOS_ACTIONS} for name, entry in ann.items()}
+    """The AOS moves of every image (``""``: blocked), from the scene's validated annotations
+    (`mapping.avd_files.read_annotations`: every pointer names an annotated image)."""
+    from mapping.avd_files import read_annotations
+
+    ann = read_annotations(scene_dir / "annotations.json")
+    return {name: {a: moves.get(a) or "" for a in AOS_ACTIONS} for name, (_, moves) in ann.items()}
 
 
 def replay(pointers: Mapping[str, Mapping[str, str]], start: str, actions: Sequence[int]) -> str:
@@ -139,8 +144,15 @@ class AosScore:
 
 
 def score_aos(paths: Mapping[str, Mapping[str, Mapping[str, Sequence[int]]]], scene_dirs: Sequence[str | Path]) -> AosScore:
-    """Score a model-output dict against the scenes' AVDB files (see the module docstring)."""
-    by_name = {Path(d).name: Path(d) for d in scene_dirs}
+    """Score a model-output dict against the scenes' AVDB files (see the module docstring).
+    `DataError` for two scene folders of one name, a scene the paths name but no folder is given
+    for, an instance id not in canonical form, a listed start without a path, and a file that
+    scores no episode at all."""
+    by_name: dict[str, Path] = {}
+    for d in scene_dirs:
+        if Path(d).name in by_name and by_name[Path(d).name].resolve() != Path(d).resolve():
+            raise DataError(f"scene folders {by_name[Path(d).name]} and {d} have the same name {Path(d).name!r}: the paths file cannot tell them apart")
+        by_name[Path(d).name] = Path(d)
     missing = sorted(set(paths) - set(by_name))
     if missing:
         raise DataError(f"the paths file has scene {missing[0]!r}, which is none of the scene folders given")
@@ -153,8 +165,9 @@ def score_aos(paths: Mapping[str, Mapping[str, Mapping[str, Sequence[int]]]], sc
             raise DataError(f"{root}: scoring needs AVDB/{DESTINATIONS} and AVDB/{SHORTEST_PATH_LENGTHS}")
         scene = total.per_scene.setdefault(scene_name, AosScore())
         for iid_text, per_start in sorted(per_id.items()):
-            if not str(iid_text).isdigit():
-                raise DataError(f"{scene_name}/{iid_text}: not an instance id")
+            iid_text = str(iid_text)
+            if not (iid_text.isascii() and iid_text.isdigit() and str(int(iid_text)) == iid_text):
+                raise DataError(f"{scene_name}/{iid_text}: not an instance id in canonical form (digits 0-9, no leading zero: one instance, one key)")
             iid = int(iid_text)
             for start, shortest in sorted(files.shortest_path_lengths.get(iid, {}).items()):
                 if start not in per_start:
@@ -163,6 +176,8 @@ def score_aos(paths: Mapping[str, Mapping[str, Mapping[str, Sequence[int]]]], sc
                 success = replay(pointers, start, actions) in files.destinations.get(iid, ())
                 for acc in (total, scene):
                     acc.add(success, len(actions), shortest)
+    if not total.episodes:
+        raise DataError(f"the paths file scores no episode: none of its instance ids has a start in the scenes' AVDB/{SHORTEST_PATH_LENGTHS}")
     return total
 
 

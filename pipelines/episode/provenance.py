@@ -124,9 +124,14 @@ def _module_file(name: str) -> Path | None:
 
 @lru_cache(maxsize=64)
 def method_code(name: str) -> str:
-    """sha256 of a method's code: the source of the module that registers it and of every module
-    of that module's package it imports, transitively (for the built-ins, `pipelines.methods`;
-    for a plug-in, its own package), as canonical JSON ``{module: sha256}``."""
+    """sha256 of a method's code, `method_code_files` as canonical JSON."""
+    return hashlib.sha256(canonical_json(method_code_files(name)).encode()).hexdigest()
+
+
+def method_code_files(name: str) -> dict[str, str]:
+    """``{module: sha256 of its source}`` of a method's code: the module that registers it and
+    every module of that module's package it imports, transitively (for the built-ins,
+    `pipelines.methods`; for a plug-in, its own package; a top-level plug-in module alone)."""
     top = registered_method(name).make_policy.__module__
     package = top.rpartition(".")[0]
     files: dict[str, str] = {}
@@ -140,7 +145,7 @@ def method_code(name: str) -> str:
         files[mod] = hashlib.sha256(data).hexdigest()
         if package:
             todo += sorted(m for m in _imported_modules(ast.parse(data), mod) if m.startswith(package + "."))
-    return hashlib.sha256(canonical_json(files).encode()).hexdigest()
+    return dict(sorted(files.items()))
 
 
 @lru_cache(maxsize=64)

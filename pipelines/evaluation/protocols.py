@@ -212,7 +212,7 @@ def read_eat_list(avd_root: Path, which: str = "exploration") -> list[tuple[str,
 
 def read_eat_list_file(path: Path) -> list[tuple[str, str, str]]:
     """The rows of one EAT list file (see `read_eat_list`)."""
-    header = load_manifest("eat")["csv_columns"][0]
+    header = list(load_manifest("eat")["csv_columns"])
     try:
         text = path.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -222,7 +222,7 @@ def read_eat_list_file(path: Path) -> list[tuple[str, str, str]]:
         raise DataError(f"{path}: cannot read the EAT episode list ({exc.strerror or exc})") from None
     rows = []
     for i, row in enumerate(csv.reader(io.StringIO(text, newline=""))):
-        if not row or row[0].strip() == header:
+        if not row or [c.strip() for c in row] == header:
             continue
         if len(row) != 3:
             raise DataError(f"{path}:{i + 1}: expected scene,target,start_image; got {row}")

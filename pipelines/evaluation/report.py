@@ -160,6 +160,7 @@ def write_aos_files(out: Path, plan: Sequence[PlannedEpisode], rows: Sequence[di
                 data = aos_paths(sel, instance_id)
             except DataError as exc:
                 notes.append(f"aos/{name}.json not written: {exc}")
+                (out / "aos" / f"{name}.json").unlink(missing_ok=True)  # an earlier run's would contradict the note
                 continue
             atomic_write_json(out / "aos" / f"{name}.json", data, sort_keys=True)
             files[f"aos_{name}"] = out / "aos" / f"{name}.json"

@@ -10,6 +10,7 @@ import numpy as np
 
 from mapping.avd import AvdScene
 from common.errors import DataError
+from common.json_keys import unique_keys
 from pipelines.episode.detectors.base import Detection, check_rows, rows_to_detections
 
 
@@ -27,7 +28,7 @@ def load_detections_file(path: str | Path, scene: AvdScene | None = None) -> dic
     """
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(), object_pairs_hook=unique_keys(DataError, path))
     except FileNotFoundError:
         raise DataError(f"{path}: detections file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
