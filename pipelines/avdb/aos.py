@@ -68,7 +68,7 @@ def read_aos_file(path: str | Path) -> dict[str, dict[str, dict[str, list[int]]]
         raise DataError(f"{p}: not a readable JSON file ({exc})".splitlines()[0]) from None
     if not isinstance(data, dict):
         raise DataError(f"{p}: expected {{scene: {{instance id: {{start image: [action ids]}}}}}}")
-    if not any(data.values()):
+    if not data:
         raise DataError(f"{p}: holds no paths (expected {{scene: {{instance id: {{start image: [action ids]}}}}}})")
     for scene, per_id in data.items():
         if not isinstance(per_id, dict):
