@@ -260,12 +260,13 @@ def _eat_listed(info: SceneInfo, cfg: ProtocolConfig) -> list[tuple[str, str, st
 
 
 def eat_list_digest(info: SceneInfo, cfg: ProtocolConfig = ProtocolConfig()) -> str | None:
-    """sha256 of the EAT list's rows of this scene (what the ``eat`` episodes of the scene were
-    read from, part of their provenance), None where no list covers the scene."""
+    """sha256 of the EAT list's rows of this scene, as a sorted set (what the ``eat`` episodes of
+    the scene were read from, part of their provenance: an edit of them makes the rows stale, a
+    reordering does not), None where no list covers the scene."""
     rows = _eat_listed(info, cfg)
     if not rows:
         return None
-    return hashlib.sha256(json.dumps(rows, separators=(",", ":")).encode()).hexdigest()
+    return hashlib.sha256(json.dumps(sorted(set(rows)), separators=(",", ":")).encode()).hexdigest()
 
 
 def starts_source(protocol: str, info: SceneInfo, cfg: ProtocolConfig = ProtocolConfig()) -> str:

@@ -21,7 +21,7 @@ import pytest
 from click.testing import CliRunner
 
 import mapping.bundle as bundle_module
-from common.errors import BundleError
+from common.errors import BundleError, DataError
 from mapping.avd import load_scene
 from mapping.bundle import load_bundle
 from pipelines.cli.eval import command as eval_command
@@ -185,8 +185,11 @@ def test_case02_the_eat_list_rows_are_in_the_provenance(tmp_path, monkeypatch) -
     assert first is not None and first == eat_list_digest(info, ProtocolConfig())  # stable
     plan = plan_episodes([info], "eat", ["random"])
     assert {p.eat_list for p in plan} == {first}
-    lst.write_text("Home_X,mahatma_rice,a.jpg\nHome_X,mahatma_rice,b.jpg\nOther,mahatma_rice,d.jpg\n")
-    assert eat_list_digest(info, ProtocolConfig()) == first  # another scene's rows do not count
+    lst.write_text("Home_X,mahatma_rice,b.jpg\nOther,mahatma_rice,d.jpg\nHome_X,mahatma_rice,a.jpg\n")
+    assert eat_list_digest(info, ProtocolConfig()) == first  # another scene's rows and the order do not count
+    lst.write_text("Home_X,mahatma_rice,a.jpg\nHome_X,spam,b.jpg\n")
+    with pytest.raises(DataError, match="target 'spam' of scene 'Home_X' is not an instance of the scene"):
+        eat_list_digest(info, ProtocolConfig())
     lst.write_text("Home_X,mahatma_rice,a.jpg\n")
     assert eat_list_digest(info, ProtocolConfig()) not in (None, first)
     from pipelines.evaluation.evaluate import planned_provenance
