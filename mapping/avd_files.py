@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from common.errors import DataError
+from common.json_keys import unique_keys
 from mapping.intrinsics import CameraIntrinsics
 from mapping.posegraph import ACTION_NAMES
 
@@ -75,7 +76,7 @@ def _read_json(path: Path) -> Any:
     except (OSError, UnicodeDecodeError) as exc:
         raise DataError(f"{path}: cannot read ({exc})") from None
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=unique_keys(DataError, path))
     except json.JSONDecodeError as exc:
         raise DataError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
 
@@ -280,6 +281,15 @@ def read_instance_id_map(path: Path) -> dict[int, str]:
 def read_present_instance_names(path: Path) -> tuple[str, ...]:
     """present_instance_names.txt → the instance names, in file order."""
     return _read_lines(path)
+
+
+#: The frame folders of a scene: colour (``<name>``) and 16-bit depth in mm (`depth_file_name`).
+RGB_DIR, DEPTH_DIR = "jpg_rgb", "high_res_depth"
+
+
+def depth_file_name(image_name: str) -> str:
+    """The depth frame's file name of an image (in `DEPTH_DIR`): ``name[:13] + "03.png"``."""
+    return image_name[:13] + "03.png"
 
 
 #: A scene folder's metadata files (what `mapping.avd.load_scene` reads besides the frames), where present.
