@@ -32,7 +32,7 @@ corrections map world points to world points.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -47,6 +47,14 @@ from mapping.posegraph import PoseGraph
 MAX_FRAGMENT_COLUMNS = 320
 #: Decimals the applied poses and corrections are rounded to (metres: a picometre).
 ROUND_DECIMALS = 12
+#: The screening pass (`refine_poses`) reads a quarter of the fragments' columns, downsamples to
+#: twice the voxel and runs at most this many ICP iterations per pass. It only has to tell a
+#: correction from `RefineConfig.min_median_correction_m` (1 cm): measured on the synthetic easy
+#: preset (640x360), it finds 0.9 mm on exact poses and 22 mm on the Kinect-like ones (the full
+#: pass finds 0.4 mm and 21 mm), at a fifth of the full pass's time.
+SCREEN_COLUMN_DIVISOR = 4
+SCREEN_VOXEL_FACTOR = 2.0
+SCREEN_ICP_ITERATIONS = 10
 
 
 @dataclass(frozen=True)
@@ -275,7 +283,7 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
     the module docstring). `graph` is ``scene.pose_graph()`` (its ``position_id`` groups the views).
 
     First a screening pass (`RefineConfig.screen_views_per_position` views of each position, a
-    quarter of the columns): when the correction it finds is below
+    quarter of the columns, twice the voxel, `SCREEN_ICP_ITERATIONS`): when the correction it finds is below
     `RefineConfig.min_median_correction_m`, the poses already agree as far as registration can
     tell and the input poses are kept without the full pass, which reads every frame."""
     T_in = np.stack([im.T_world_cam for im in scene.images]).astype(np.float64)
@@ -284,8 +292,9 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
     identity = np.repeat(np.eye(4)[None], n_pos, axis=0)
     screened: float | None = None
     if cfg.screen_views_per_position > 0:
-        frags = position_fragments(scene, graph, cfg, cfg.screen_views_per_position, MAX_FRAGMENT_COLUMNS // 4)
-        correction, screen_info = _multiway(frags, T_in, pid, n_pos, cfg)
+        coarse = replace(cfg, voxel_size_m=min(SCREEN_VOXEL_FACTOR * cfg.voxel_size_m, 0.5), icp_iterations=min(cfg.icp_iterations, SCREEN_ICP_ITERATIONS))
+        frags = position_fragments(scene, graph, coarse, cfg.screen_views_per_position, MAX_FRAGMENT_COLUMNS // SCREEN_COLUMN_DIVISOR)
+        correction, screen_info = _multiway(frags, T_in, pid, n_pos, coarse)
         screened = round(_median_shift_m(correction, T_in, pid), 5)
         if screened < cfg.min_median_correction_m:
             info = {**screen_info, "applied": False, "screened": True, "screen_correction_median_m": screened, "correction_median_m": screened}
