@@ -11,8 +11,10 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
+import threading
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 #: Prefix of every temporary name; nothing else the project writes starts with it.
 TMP_PREFIX = ".tmp-"
@@ -26,7 +28,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     must have closed the file when the block ends.
     """
     path = Path(path)
-    tmp = path.with_name(f"{TMP_PREFIX}{os.getpid()}-{path.name}")
+    tmp = temporary_name(path)
     try:
         yield tmp
         with open(tmp, "rb+") as f:
@@ -35,6 +37,44 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        raise
+
+
+#: Signals held back while `atomic_paths` renames its files (SIGKILL cannot be).
+COMMIT_SIGNALS = {signal.SIGTERM, signal.SIGINT, signal.SIGHUP}
+
+
+def temporary_name(path: str | Path) -> Path:
+    """The temporary name `atomic_path` writes `path` under: ``.tmp-<pid>-<name>`` beside it."""
+    path = Path(path)
+    return path.with_name(f"{TMP_PREFIX}{os.getpid()}-{path.name}")
+
+
+@contextlib.contextmanager
+def atomic_paths(paths: Sequence[str | Path]) -> Iterator[dict[Path, Path]]:
+    """Temporary paths for several files that belong together (a run's outputs); yields
+    {final path: temporary path}. On success each is fsynced and all are renamed in the order
+    given (put the file that marks the set complete last), with SIGTERM, SIGINT and SIGHUP held
+    back during the renames, so a signal never leaves part of the set; on error every temporary is
+    deleted and no final file is touched."""
+    tmps = {Path(p): temporary_name(p) for p in paths}
+    try:
+        yield tmps
+        for tmp in tmps.values():
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, COMMIT_SIGNALS) if main else None
+        try:
+            for path, tmp in tmps.items():
+                os.replace(tmp, path)
+        finally:
+            if old is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    except BaseException:
+        for tmp in tmps.values():
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
         raise
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from common.errors import ConfigError
+from common.json_files import read_user_text
 
 T = TypeVar("T")
 
@@ -140,12 +141,13 @@ def _all_keys(cls: type, prefix: str = "") -> list[str]:
 def read_toml(file: str | Path) -> dict[str, Any]:
     """A user's TOML config file as data; a one-line `ConfigError` when it cannot be read."""
     path = Path(file)
+    text = read_user_text(path, ConfigError, "config file")  # a regular file, at most 64 MiB
+    if text is None:
+        raise ConfigError(f"{path}: config file not found")
     try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the config file ({getattr(exc, 'strerror', None) or exc})") from None
+        return tomllib.loads(text)
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML (nested too deep)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
 

@@ -23,7 +23,7 @@ or NUL, so no entry reaches a file outside the scene folder.
 
 from __future__ import annotations
 
-import json
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from common.errors import DataError
+from common.json_files import parse_json, read_user_bytes, read_user_text
 from mapping.intrinsics import CameraIntrinsics
 from mapping.posegraph import ACTION_NAMES
 
@@ -68,16 +69,12 @@ ImageStruct = dict[str, np.ndarray | None]
 
 
 def _read_json(path: Path) -> Any:
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: cannot read ({exc})") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    # A regular file of at most 64 MiB, bounded JSON (`common.json_files`): a FIFO, a device or a
+    # file nested 100 000 deep is a one-line DataError, never a hang or a traceback.
+    text = read_user_text(path, DataError, "scene file")
+    if text is None:
+        raise DataError(f"{path}: file not found")
+    return parse_json(text, str(path), DataError)
 
 
 def check_image_name(name: str) -> None:
@@ -167,10 +164,11 @@ def read_image_structs(path: Path) -> tuple[dict[str, ImageStruct], float]:
     of ``R``, ``t``) counts as none: the caller falls back to ``world_pos``/``direction``."""
     import scipy.io
 
-    if not path.is_file():
+    data = read_user_bytes(path, DataError, "scene file")
+    if data is None:
         raise DataError(f"{path}: file not found")
     try:
-        mat = scipy.io.loadmat(str(path))
+        mat = scipy.io.loadmat(io.BytesIO(data))
     except Exception as exc:  # scipy raises many types for corrupt files; all mean "not a .mat"
         raise DataError(f"{path}: not a readable MATLAB file ({type(exc).__name__}: {exc})".splitlines()[0]) from None
     if "image_structs" not in mat or "scale" not in mat:
@@ -219,10 +217,10 @@ def read_image_structs(path: Path) -> tuple[dict[str, ImageStruct], float]:
 
 def read_cameras_txt(path: Path) -> CameraIntrinsics:
     """COLMAP cameras.txt → the intrinsics of its first camera line (distortion is ignored)."""
-    try:
-        lines = [ln.strip() for ln in path.read_text().splitlines()]
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: cannot read ({exc})") from None
+    text = read_user_text(path, DataError, "scene file")
+    if text is None:
+        raise DataError(f"{path}: file not found")
+    lines = [ln.strip() for ln in text.splitlines()]
     rows = [ln.split() for ln in lines if ln and not ln.startswith("#")]
     if not rows:
         raise DataError(f"{path}: no camera line")
@@ -250,10 +248,10 @@ def read_cameras_txt(path: Path) -> CameraIntrinsics:
 
 def _read_lines(path: Path) -> tuple[str, ...]:
     """The non-blank lines of a text file, stripped."""
-    try:
-        return tuple(ln.strip() for ln in path.read_text().splitlines() if ln.strip())
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: cannot read ({exc})") from None
+    text = read_user_text(path, DataError, "scene file")
+    if text is None:
+        raise DataError(f"{path}: file not found")
+    return tuple(ln.strip() for ln in text.splitlines() if ln.strip())
 
 
 def find_instance_id_map(scene_dir: Path) -> Path:

@@ -38,9 +38,10 @@ changed, lost a file or is gone, unless told otherwise (``check_scene=False`` sk
 
 from __future__ import annotations
 
+import errno
 import hashlib
-import json
 import os
+import stat
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,7 +51,7 @@ import numpy as np
 
 from mapping.avd_files import METADATA_FILES, metadata_files
 from common.errors import BundleError, DataError
-from common.json_files import read_json_object
+from common.json_files import file_kind, read_json_file, read_json_object
 from mapping.grid import LabelledGrid
 from mapping.intrinsics import CameraIntrinsics
 from mapping.posegraph import PoseGraph
@@ -139,8 +140,15 @@ class StaleSceneWarning(UserWarning):
 
 
 def sha256_file(path: str | Path) -> str:
+    """sha256 (hex) of a regular file's bytes. OSError for anything else: the file is opened
+    non-blocking and checked first, so a FIFO or a device (``/dev/zero``) is refused at once
+    instead of blocking or being read for ever."""
     h = hashlib.sha256()
-    with open(path, "rb") as f:
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    with os.fdopen(fd, "rb") as f:
+        mode = os.fstat(f.fileno()).st_mode
+        if not stat.S_ISREG(mode):
+            raise OSError(errno.EINVAL, f"not a regular file ({file_kind(mode)})", str(path))
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
@@ -304,7 +312,7 @@ def load_bundle(path: str | Path, *, check_scene: bool = True, allow_stale_scene
         graph = PoseGraph.load_npz(str(root / FILES["posegraph"]))
         vis = VisibilityCache.load_npz(str(root / FILES["visibility"]))
         T, intrinsics, names = load_cameras_npz(root / FILES["cameras"])
-        config = json.loads((root / FILES["config"]).read_text())
+        config = read_json_file(root / FILES["config"], BundleError, "bundle's config")
     except (ValueError, OSError) as exc:
         raise BundleError(f"{root}: {exc}".splitlines()[0]) from None
     if vis.n_poses != graph.n_poses or T.shape[0] != graph.n_poses or names != graph.image_names:

@@ -260,3 +260,18 @@ def visibility_estimate(
     if trace >= 0.5 * total:
         return MemoryEstimate(f"visibility.chunk_elements={cfg.chunk_elements}", "visibility tensors", total, "lower it")
     return MemoryEstimate(f"{cell_key}={cell_size_m!r}", "visibility tensors", total, "raise it")
+
+
+#: Peak bytes per rendered ray of `mapping.synthetic.render.SceneRenderer.render` and the frame
+#: writing after it, measured with pomp-make-scene's peak RSS on the tiny preset (320x180 to
+#: 960x540: 166 B/ray ideal, 180 B/ray kinect), rounded up.
+RENDER_BYTES_PER_RAY = 200
+#: The interpreter, Open3D, the layout and the scene's meshes, before any frame (measured ~0.3 GiB).
+RENDER_BASE_BYTES = 0.5 * GIB
+
+
+def render_estimate(width: int, height: int, views_per_batch: int) -> MemoryEstimate:
+    """Peak memory of rendering a synthetic scene: the rays of one batch (the views of one
+    position, rendered at once) times `RENDER_BYTES_PER_RAY`, plus `RENDER_BASE_BYTES`."""
+    rays = float(width) * float(height) * max(int(views_per_batch), 1)
+    return MemoryEstimate(f"--resolution={width}x{height}", "render buffers", RENDER_BASE_BYTES + rays * RENDER_BYTES_PER_RAY, "lower it")

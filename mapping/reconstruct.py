@@ -299,7 +299,11 @@ def reconstruct(
 
 
 def save_mesh_ply(path: str | Path, rec: Reconstruction) -> None:
-    """Write the mesh as binary PLY to `path` (not atomic: callers write a temp name and rename)."""
+    """Write the mesh as binary PLY to `path` (not atomic: callers write a temp name and rename),
+    checked: Open3D reports success on a short write (a full disk, a file-size limit), so the file
+    is read back and its vertex and triangle counts compared; OSError if they differ."""
+    import errno
+
     import open3d as o3d
 
     mesh = o3d.t.geometry.TriangleMesh()
@@ -308,7 +312,12 @@ def save_mesh_ply(path: str | Path, rec: Reconstruction) -> None:
     if rec.vertex_colours is not None:
         mesh.vertex.colors = o3d.core.Tensor(rec.vertex_colours.astype(np.float32) / 255.0)
     if not o3d.t.io.write_triangle_mesh(str(path), mesh, write_ascii=False, compressed=False, print_progress=False):
-        raise OSError(f"{path}: Open3D could not write the mesh")
+        raise OSError(errno.EIO, "Open3D could not write the mesh", str(path))
+    size = Path(path).stat().st_size if Path(path).is_file() else 0
+    v, t, _ = load_mesh_ply(path) if size > 0 else (np.zeros((0, 3)), np.zeros((0, 3)), None)
+    if size == 0 or len(v) != len(rec.vertices_m) or len(t) != len(rec.triangles):
+        raise OSError(errno.EIO, f"the mesh written is short ({len(v)} of {len(rec.vertices_m)} vertices, {len(t)} of {len(rec.triangles)} "
+                      f"triangles read back from {size} bytes): disk full or a file-size limit", str(path))
 
 
 def load_mesh_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

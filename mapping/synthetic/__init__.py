@@ -141,6 +141,17 @@ def plan_scene(preset: str, seed: int = 0, width: int = 320, height: int = 180, 
     return ScenePlan(layout, views, intrinsics, names, poses, no_colmap, seeds)
 
 
+def check_render_memory(plan: ScenePlan) -> None:
+    """ConfigError (one line, naming ``--resolution``) if rendering `plan` would need more memory
+    than the budget (`mapping.memory.render_estimate`: the views of one position are rendered in
+    one batch; budget ``POMP_MEMORY_BUDGET_GB``, else half the machine's memory)."""
+    from mapping.memory import check_within_budget, memory_budget_bytes, render_estimate
+
+    k = plan.intrinsics
+    per_position = int(np.bincount(plan.views.position_of).max()) if plan.views.n_images else 1
+    check_within_budget([render_estimate(k.width, k.height, per_position)], memory_budget_bytes())
+
+
 def make_scene(
     out_dir: str | Path,
     preset: str = "easy",
@@ -171,8 +182,10 @@ def make_scene(
             exact poses stay in ground_truth/poses.json and the model in scene.json's ``sensor``).
 
     Raises:
-        ConfigError: unknown preset or sensor, bad size/options. PompError: `out_dir` not empty, or
-            not writable (nothing is left behind: neither the temporary folder nor parents it created).
+        ConfigError: unknown preset or sensor, bad size/options, a size whose rendering would not
+            fit the memory budget (`check_render_memory`). PompError: `out_dir` not empty, locked by
+            another pomp-make-scene, or not writable (nothing is left behind: neither the temporary
+            folder nor parents it created).
     """
     from mapping.synthetic import avd_writer as writer
     from mapping.synthetic.benchmark_files import FILE_NAMES, benchmark_files
@@ -187,7 +200,8 @@ def make_scene(
     layout, views, k, names, poses = plan.layout, plan.views, plan.intrinsics, plan.names, plan.poses
     n = views.n_images
 
-    tmp, created = prepare_out(out_dir, force)
+    check_render_memory(plan)  # before anything is written or rendered
+    tmp, created, lock = prepare_out(out_dir, force)
     try:
         renderer = SceneRenderer(layout, k, texture_seed=int(seed))
         frames = _FrameWriter(tmp, plan, options, model, int(seed))
@@ -223,6 +237,8 @@ def make_scene(
         if isinstance(exc, OSError):
             raise os_error(out_dir, exc) from None
         raise
+    finally:
+        lock.release()
     n_pos = len(views.positions_xy_m)
     return SceneSummary(out_dir, preset, int(seed), n_pos, n, len(layout.targets), int(sum(len(b) for b in boxes)), time.perf_counter() - t0)
 

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import PompError
+from common.locks import FolderLock, FolderLockedError
+from common.output_dir import OutputError, check_output_dir
 
 #: Infix of the temporary folder a scene is written to, beside its final name.
 PARTIAL_INFIX = ".partial-"
@@ -44,31 +46,49 @@ def os_error(out_dir: Path, exc: OSError) -> PompError:
     return PompError(f"{out_dir}: cannot write the scene ({exc.strerror or exc}{where})")
 
 
-def prepare_out(out_dir: Path, force: bool) -> tuple[Path, list[Path]]:
-    """The temporary folder beside `out_dir` to write into, and the parent folders created for it
-    (outermost first). PompError (one line) if `out_dir` is taken or nothing can be written there."""
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise PompError(f"{out_dir}: exists and is not a folder")
-        if any(out_dir.iterdir()) and not force:
-            raise PompError(f"{out_dir}: folder exists and is not empty (use --force to replace it)")
-    created = [p for p in out_dir.parents if not p.exists()][::-1]
+def prepare_out(out_dir: Path, force: bool) -> tuple[Path, list[Path], FolderLock]:
+    """The temporary folder beside `out_dir` to write into, the folders created for it (outermost
+    first: missing parents and `out_dir` itself, created empty so it can be locked), and the lock
+    on `out_dir` (one writer at a time; release it when done). PompError (one line) if `out_dir`
+    is taken (not empty without `force`; with `force`, anything but a scene folder), lies inside a
+    scene or a bundle, is locked by another pomp-make-scene, or nothing can be written there."""
+    try:
+        check_output_dir(out_dir, "scene", "scene folder")
+    except OutputError as exc:
+        if not force and "holds files that are not" in str(exc):
+            raise PompError(f"{out_dir}: folder exists and is not empty (use --force to replace it)") from None
+        raise PompError(str(exc)) from None
+    created: list[Path] = []
     tmp = out_dir.parent / f".{out_dir.name}{PARTIAL_INFIX}{os.getpid()}"
     try:
-        for p in created:
-            p.mkdir()
+        for p in [p for p in (out_dir, *out_dir.parents) if not p.exists()][::-1]:
+            p.mkdir(exist_ok=True)
+            created.append(p)
+        lock = FolderLock(out_dir, "pomp-make-scene", "scene folder")
+    except FolderLockedError as exc:
+        remove_created(created)
+        raise PompError(str(exc)) from None
+    except OSError as exc:
+        remove_created(created)
+        raise os_error(out_dir, exc) from None
+    try:
+        if any(out_dir.iterdir()) and not force:  # again, now that no other writer can change it
+            raise PompError(f"{out_dir}: folder exists and is not empty (use --force to replace it)")
         remove_stale_partials(out_dir)
         if tmp.exists():
             shutil.rmtree(tmp)
         tmp.mkdir()
-    except OSError as exc:
+    except BaseException as exc:
+        lock.release()
         remove_created(created)
-        raise os_error(out_dir, exc) from None
-    return tmp, created
+        if isinstance(exc, OSError):
+            raise os_error(out_dir, exc) from None
+        raise
+    return tmp, created, lock
 
 
 def remove_created(created: list[Path]) -> None:
-    """Remove the parent folders `prepare_out` created, if still empty (innermost first)."""
+    """Remove the folders `prepare_out` created, if still empty (innermost first)."""
     for p in reversed(created):
         try:
             p.rmdir()

@@ -20,12 +20,13 @@ The grid covers the walls' extent with `GridSpec.covering` (origin snapped to th
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from common.errors import DataError
+from common.json_files import read_json_file
 from mapping.grid import GridSpec, Label, LabelledGrid
 
 DEFAULT_BAND_M = (0.95, 1.25)
@@ -38,7 +39,7 @@ def load_scene_json(scene: str | Path | dict[str, Any]) -> dict[str, Any]:
     path = Path(scene)
     if path.is_dir():
         path = path / "ground_truth" / "scene.json"
-    return json.loads(path.read_text())
+    return read_json_file(path, DataError, "ground truth")
 
 
 def _box_cells(spec: GridSpec, lo_xy: np.ndarray, hi_xy: np.ndarray) -> tuple[slice, slice]:

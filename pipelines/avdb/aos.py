@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from common.errors import DataError
+from common.json_files import read_json_file
 from pipelines.avdb.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, read_benchmark_files
 
 #: AVD's action ids of the AOS format.
@@ -59,12 +60,7 @@ def aos_paths(rows: Iterable[Mapping[str, Any]], instance_id: Mapping[tuple[str,
 def read_aos_file(path: str | Path) -> dict[str, dict[str, dict[str, list[int]]]]:
     """A model-output file, checked for shape (`DataError` naming the entry)."""
     p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{p}: paths file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{p}: not a readable JSON file ({exc})".splitlines()[0]) from None
+    data = read_json_file(p, DataError, "paths file")  # a regular file, bounded (`common.json_files`)
     if not isinstance(data, dict):
         raise DataError(f"{p}: expected {{scene: {{instance id: {{start image: [action ids]}}}}}}")
     for scene, per_id in data.items():
@@ -80,11 +76,7 @@ def read_aos_file(path: str | Path) -> dict[str, dict[str, dict[str, list[int]]]
 
 
 def _move_pointers(scene_dir: Path) -> dict[str, dict[str, str]]:
-    path = scene_dir / "annotations.json"
-    try:
-        ann = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{path}: not a readable JSON file ({exc})".splitlines()[0]) from None
+    ann = read_json_file(scene_dir / "annotations.json", DataError, "annotations file")
     return {name: {a: str(entry.get(a, "")) for a in AOS_ACTIONS} for name, entry in ann.items()}
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from pipelines.cli.errors import one_line_errors
+from pipelines.cli.paths import OutputPath
 from pipelines.cli.settings import ConfigCommand, print_config, show_config_options
 
 
@@ -18,7 +19,7 @@ from pipelines.cli.settings import ConfigCommand, print_config, show_config_opti
     "not written to (a read-only one works). A folder holding another scene's bundle is refused without --force."
 )
 @click.argument("scene_dir", type=click.Path(path_type=Path))
-@click.option("-o", "--out", "bundle_dir", type=click.Path(path_type=Path), default=None, help="Bundle directory. Default: bundles/<scene name> under the current directory.")
+@click.option("-o", "--out", "bundle_dir", type=OutputPath(), default=None, help="Bundle directory. Default: bundles/<scene name> under the current directory.")
 @click.option("--config", "config_file", type=click.Path(path_type=Path), default=None, help="TOML file overriding any subset of the config keys.")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Setting override GROUP.KEY=VALUE (repeatable), e.g. slice.cell_size_m=0.05; --show-config lists them all.")
 @click.option("--source", type=click.Choice(["auto", "rgbd", "posegraph"]), default="auto", show_default=True, help="auto: rgbd when the scene has depth images, else posegraph.")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import click
@@ -56,7 +57,7 @@ def benchmark_files_status(scene_dir: Path) -> str:
     from common.errors import PompError
     from pipelines.avdb.files import FILES, benchmark_path, scene_benchmark_files
 
-    present = [f for f in FILES if benchmark_path(scene_dir, f).is_file()]
+    present = [f for f in FILES if os.path.lexists(benchmark_path(scene_dir, f))]  # a FIFO there is invalid, not absent
     if not present:
         return "no AVDB/ benchmark files (success set from the derived rule, avdb starts sampled)"
     try:

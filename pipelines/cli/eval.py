@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from pipelines.cli.errors import one_line_errors
+from pipelines.cli.paths import OutputPath
 from pipelines.cli.settings import ConfigCommand, echo_notices, print_config, show_config_options
 
 DEFAULT_METHODS = "pomp,partial-pomp,random"
@@ -41,7 +42,7 @@ SWEEP_METHODS = "pomp,partial-pomp"
 @click.option("--no-rrd", is_flag=True, help="Do not write eval.rrd (and remove an earlier one, which would show other results).")
 @click.option("--restart", is_flag=True, help="Discard what REPORT_DIR holds (another experiment's results) and start over.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-@click.option("-o", "--output", "report_dir", required=True, type=click.Path(path_type=Path), help="Report directory.")
+@click.option("-o", "--output", "report_dir", required=True, type=OutputPath(), help="Report directory: a new, empty or report folder.")
 @show_config_options
 @one_line_errors
 def command(

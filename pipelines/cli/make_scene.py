@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from pipelines.cli.errors import one_line_errors
+from pipelines.cli.paths import OutputPath
 
 
 def parse_resolution(ctx: click.Context | None, param: click.Parameter | None, text: str | None) -> tuple[int, int] | None:
@@ -24,7 +25,7 @@ def parse_resolution(ctx: click.Context | None, param: click.Parameter | None, t
 
 
 @click.command(name="pomp-make-scene")
-@click.argument("out", type=click.Path(path_type=Path))  # a file there is our one-line error
+@click.argument("out", type=OutputPath())  # a file there is our one-line error
 @click.option("--preset", type=click.Choice(["tiny", "easy", "medium", "hard"]), default="easy", show_default=True,
               help="Apartment: tiny (test kitchenette), easy (kitchen), medium (living room + open kitchen), hard (living room, half-open kitchen, dining area).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of every random choice; same seed, same files.")

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 from pathlib import Path
+from typing import Iterator
 
 import click
 import numpy as np
 
 from common.errors import PompError
 from pipelines.cli.errors import one_line_errors
+from pipelines.cli.paths import OutputPath
 from pipelines.cli.settings import ConfigCommand, MethodChoice, echo_notices, print_config, show_config_options
 
 
@@ -32,6 +37,35 @@ def default_start(bundle_dir: str, target: str, seed: int) -> str:
     return names[int(rng.integers(len(names)))]
 
 
+def default_run_dir(scene_name: str, target: str, method: str, seed: int) -> Path:
+    """``runs/<scene>-<target>-<method>-s<seed>``, each part made one harmless path component
+    (`common.output_dir.safe_component`): the scene name comes from the bundle's manifest and the
+    target from the scene's instance names, data files a hostile user may have written."""
+    from common.output_dir import safe_component
+
+    return Path("runs") / "-".join([safe_component(scene_name), safe_component(target), safe_component(method), f"s{int(seed)}"])
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While active, SIGTERM raises KeyboardInterrupt as SIGINT does, so the run's temporaries and
+    the folder it created are removed (click ends with "Aborted!", exit 1) instead of the process
+    dying with half its files written. An ignored SIGTERM stays ignored."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) in (signal.SIG_IGN, None):
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt("SIGTERM")
+
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 @click.command(cls=ConfigCommand, help="Search a scene for TARGET with POMCP over BUNDLE, then dock in front of it.")
 @click.argument("bundle", type=click.Path(path_type=Path))
 @click.option("--target", required=True, help="AVD instance name, or an EAT equivalence-group name.")
@@ -44,8 +78,8 @@ def default_start(bundle_dir: str, target: str, seed: int) -> str:
               help="Setting override GROUP.KEY=VALUE (repeatable): planner.KEY (e.g. planner.search.n_simulations=2048), "
               "docking.KEY (e.g. docking.replan_min_shift_m=0.5), success_rule.KEY (e.g. success_rule.max_centre_offset=0.5); "
               "--show-config lists them all.")
-@click.option("-o", "--out", "run_dir", type=click.Path(path_type=Path), help="Run directory. Default: runs/<scene>-<target>-<method>-s<seed>.")
-@click.option("--no-rrd", is_flag=True, help="Do not write run.rrd.")
+@click.option("-o", "--out", "run_dir", type=OutputPath(), help="Run directory: a new, empty or run folder. Default: runs/<scene>-<target>-<method>-s<seed>.")
+@click.option("--no-rrd", is_flag=True, help="Do not write run.rrd (and remove an earlier one, which would show another episode).")
 @click.option("--force", is_flag=True, help="Overwrite a run directory that holds another run.")
 @show_config_options
 @one_line_errors
@@ -68,8 +102,9 @@ def command(bundle, target, start_image, method, detector, max_steps, seed, over
     except KeyError:
         raise PompError(f"{bundle}: start image {start_image!r} is not a pose of this bundle") from None
     spec = EpisodeSpec(str(Path(bundle).resolve()), target, start_image, method, detector, max_steps, seed, settings)
-    run_dir = run_dir or Path("runs") / f"{loaded.scene_name or Path(bundle).name}-{target}-{method}-s{seed}"
-    result = run_episode(spec, run_dir, rrd=not no_rrd, overwrite=force)
+    run_dir = run_dir or default_run_dir(loaded.scene_name or Path(bundle).name, target, method, seed)
+    with sigterm_as_interrupt():
+        result = run_episode(spec, run_dir, rrd=not no_rrd, overwrite=force)
     m = result.metrics
     verdict = "success" if m.success else "failure"
     click.echo(

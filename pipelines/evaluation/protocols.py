@@ -31,6 +31,7 @@ import numpy as np
 
 from data_manifests import load_manifest
 from common.errors import DataError
+from common.json_files import read_json_object
 from pipelines.avdb.files import DESTINATIONS, INITIAL_POSITIONS, SHORTEST_PATH_LENGTHS, scene_benchmark_files
 
 PROTOCOLS = ("avdb", "eat")
@@ -111,11 +112,9 @@ class ProtocolEpisode:
 
 def _difficulty(scene_name: str, scene_dir: Path) -> str:
     truth = scene_dir / "ground_truth" / "scene.json"
-    if truth.is_file():
-        try:
-            preset = json.loads(truth.read_text()).get("preset")
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DataError(f"{truth}: unreadable ({exc})") from None
+    data = read_json_object(truth, DataError, "ground truth")  # a regular file, bounded (`common.json_files`)
+    if data is not None:
+        preset = data.get("preset")
         return str(preset) if preset else "unknown"
     info = load_manifest("avd_scenes")["scenes"].get(scene_name, {})
     return str(info.get("difficulty", "unknown"))

@@ -7,28 +7,33 @@ emptied without being asked.
   (``pomp-eval --restart``) removes the earlier experiment's outputs (`OUTPUTS`, nothing else)
   first. Changed *content* under the same settings (a rebuilt bundle, an edited detections file) is
   not another experiment: its rows are stale and re-run (`pipelines.evaluation.episode_store`).
-- **One run at a time.** An exclusive `fcntl.flock` on ``.pomp-eval.lock`` is held for the whole
-  run; a second run fails at once. The kernel drops the lock when its holder dies, so a lock left
-  by a killed run is taken over without any clean-up.
+- **Its own folder.** A scene folder, a map bundle, a run folder, a folder inside a scene or a
+  bundle, or one of unrelated files is refused (`common.output_dir.check_output_dir`): ``--restart``
+  never overwrites a bundle's ``config.json``. An output name that exists but is not a regular
+  file (``episodes.csv`` as a directory) is a one-line error before anything runs.
+- **One run at a time.** The folder's lock (`common.locks.FolderLock`) is held for the whole run;
+  a second run fails at once. The kernel drops the lock when its holder dies, so a lock left by a
+  killed run is taken over without any clean-up.
 - **Nothing half-made.** A folder the run created is removed again if the run fails before
-  finishing any episode.
+  finishing any episode. A write that fails (disk full, a file-size limit) is a one-line error;
+  the finished rows stay, and the same command resumes.
 """
 
 from __future__ import annotations
 
 import contextlib
-import errno
-import fcntl
-import os
 import shutil
+import stat
 from pathlib import Path
 from typing import Any, Iterator
 
 from common.atomic import atomic_write_json, remove_stale_temporaries
 from common.errors import DataError, PompError
 from common.json_files import read_json_object
-from common.output_dir import holds_nothing, make_output_dir, os_reason
+from common.locks import FolderLock
+from common.output_dir import check_output_dir, holds_nothing, make_output_dir, os_reason
 
+#: The lock file earlier versions kept in a report folder (the lock is now the folder's own).
 LOCK = ".pomp-eval.lock"
 CONFIG = "config.json"
 #: Everything a run writes into a report directory (``--restart`` removes these, nothing else),
@@ -68,26 +73,18 @@ def read_experiment(report_dir: Path) -> dict[str, Any] | None:
     return old
 
 
-def _lock(report_dir: Path):
-    path = report_dir / LOCK
-    try:
-        fh = open(path, "a+")
-    except OSError as exc:
-        raise ReportDirError(f"{report_dir}: cannot write to the report directory ({os_reason(exc)})") from None
-    try:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as exc:
-        fh.seek(0)
-        holder = (fh.read().split() or ["?"])[0]
-        fh.close()
-        if exc.errno in (errno.EAGAIN, errno.EACCES):
-            raise ReportDirError(f"{report_dir}: another pomp-eval (pid {holder}) is running on this report directory; wait for it or choose another -o") from None
-        raise ReportDirError(f"{report_dir}: cannot lock the report directory ({os_reason(exc)})") from None
-    fh.seek(0)
-    fh.truncate()
-    fh.write(f"{os.getpid()}\n")
-    fh.flush()
-    return fh
+def _check_outputs_are_files(report_dir: Path) -> None:
+    """ReportDirError for an output name that exists but is no regular file (a directory, a FIFO)."""
+    for name in OUTPUTS:
+        p = report_dir / name
+        try:
+            st = p.lstat()
+        except FileNotFoundError:
+            continue
+        except OSError as exc:
+            raise ReportDirError(f"{p}: cannot read the report directory ({os_reason(exc)})") from None
+        if not stat.S_ISREG(st.st_mode):
+            raise ReportDirError(f"{p}: is not a regular file; remove it or choose another -o")
 
 
 def _remove_outputs(report_dir: Path) -> None:
@@ -109,17 +106,20 @@ def open_report_dir(report_dir: str | Path, experiment: dict[str, Any], restart:
 
     ``config.json`` is written once the directory is locked and known to hold no other
     experiment. On an error inside the block, a directory this call created and the run left
-    holding nothing but its lock is removed again.
+    holding nothing but its settings is removed again; an OSError (disk full) becomes one line.
     """
     out = Path(report_dir)
+    check_output_dir(out, "report", "report directory")
     created = make_output_dir(out, "report directory")
     try:
-        lock = _lock(out)
+        lock = FolderLock(out, "pomp-eval", "report directory")
     except BaseException:
         if created:
-            shutil.rmtree(out, ignore_errors=True)
+            shutil.rmtree(created[0], ignore_errors=True)
         raise
     try:
+        check_output_dir(out, "report", "report directory")  # again, now that no other writer can change it
+        _check_outputs_are_files(out)
         old = read_experiment(out)
         if old is not None and not restart:
             diff = first_difference(old, experiment)
@@ -127,14 +127,15 @@ def open_report_dir(report_dir: str | Path, experiment: dict[str, Any], restart:
                 raise ReportDirError(f"{out}: holds another experiment ({diff}); pass --restart to discard its results, or choose another -o")
         if restart:
             _remove_outputs(out)
-        try:
-            atomic_write_json(out / CONFIG, experiment)
-        except OSError as exc:
-            raise ReportDirError(f"{out}: cannot write to the report directory ({os_reason(exc)})") from None
+        atomic_write_json(out / CONFIG, experiment)
         yield out
-    except BaseException:
+    except BaseException as exc:
         if created and holds_nothing(out, ignore=(LOCK, CONFIG)):
-            shutil.rmtree(out, ignore_errors=True)
+            shutil.rmtree(created[0], ignore_errors=True)
+        if isinstance(exc, OSError):
+            where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+            raise ReportDirError(f"{out}: cannot write to the report directory ({os_reason(exc)}{where}); "
+                                 "the finished episodes are kept: run the same command again to resume") from None
         raise
     finally:
-        lock.close()
+        lock.release()

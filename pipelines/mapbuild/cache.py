@@ -17,6 +17,10 @@ when it differs from the one on disk. A rebuild of an up-to-date bundle therefor
 (it works on a read-only mount). A directory this build created is removed again by `abandon`
 when the build fails before any stage completed. A write that fails (read-only, no permission,
 not a directory, disk full) is a one-line `BundleError`.
+
+One build at a time: the bundle directory's lock (`common.locks.FolderLock`, which writes nothing)
+is taken by `prepare` when the directory exists, else as soon as the build creates it, and held
+until `release`; a second build of the same directory fails at once.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from common.atomic import TMP_PREFIX, atomic_write_json, atomic_write_text, remove_stale_temporaries
+from common.locks import FolderLock, FolderLockedError
 from mapping.bundle import MANIFEST, check_schema, file_record, output_matches, read_manifest
 from common.config import canonical_json, config_hash
 from common.errors import BundleError
@@ -123,6 +128,19 @@ class StageCache:
         """Directories this build created, outermost first."""
         self.wrote = False
         """Whether this build wrote (or removed) anything in the bundle directory."""
+        self.lock: FolderLock | None = None
+
+    def _take_lock(self) -> None:
+        try:
+            self.lock = FolderLock(self.dir, "pomp-build-map", "bundle directory")
+        except FolderLockedError as exc:
+            raise BundleError(str(exc)) from None
+
+    def release(self) -> None:
+        """Give the bundle directory's lock back (at the end of the build, whatever happened)."""
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
 
     def prepare(self, header: dict[str, Any]) -> None:
         """Read the bundle directory's manifest, if any, and start this build's: `header` plus the
@@ -130,13 +148,15 @@ class StageCache:
         that is not a directory, a directory that is not a bundle, and (unless ``force``) a bundle
         of another schema version or of another scene."""
         d = self.dir
-        if d.exists() and not d.is_dir():
-            raise BundleError(f"{d}: exists and is not a directory")
-        old = read_manifest(d) if d.is_dir() else None
         try:
+            if d.exists() and not d.is_dir():
+                raise BundleError(f"{d}: exists and is not a directory")
+            if d.is_dir():
+                self._take_lock()
             entries = list(d.iterdir()) if d.is_dir() else []
-        except OSError as exc:
+        except OSError as exc:  # a name too long, no permission to look
             raise BundleError(f"{d}: cannot read the bundle directory ({_os_reason(exc)})") from None
+        old = read_manifest(d) if d.is_dir() else None
         if old is None and any(not p.name.startswith(TMP_PREFIX) for p in entries):
             raise BundleError(f"{d}: directory exists and is not a map bundle (no {MANIFEST}); choose another -o")
         if old is not None and not self.force:
@@ -149,15 +169,18 @@ class StageCache:
         self.manifest = {**header, "complete": False, "stages": stages}
 
     def _ensure_dir(self) -> None:
-        if self.dir.is_dir():
+        if self.lock is not None:
             return
-        missing = [p for p in (self.dir, *self.dir.parents) if not p.exists()][::-1]
         try:
+            missing = [p for p in (self.dir, *self.dir.parents) if not p.exists()][::-1]
             for p in missing:
-                p.mkdir()
+                p.mkdir(exist_ok=True)  # another build may be creating it too: the lock decides
                 self.created.append(p)
         except OSError as exc:
             raise BundleError(f"{self.dir}: cannot create the bundle directory ({_os_reason(exc)})") from None
+        self._take_lock()
+        if self.on_disk is None and read_manifest(self.dir) is not None:
+            raise BundleError(f"{self.dir}: another pomp-build-map wrote a bundle here while this one ran; run the build again")
 
     def save(self) -> None:
         """Write the manifest (creating the directory if need be)."""

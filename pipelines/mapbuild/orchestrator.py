@@ -139,16 +139,19 @@ def build_map(
         warnings.append(f"{n_fallback} images have empty R/t: their poses come from world_pos/direction (level camera)")
 
     cache = StageCache(out_dir, force)
-    # Sizes and mtimes before the ingest stage hashes the files (see mapping.bundle.scene_file_stats).
-    cache.prepare(_manifest_header(scene, scene_dir, src, scene_file_stats(metadata_files(scene.root))))
     try:
-        _run_stages(cache, scene, graph, config, src, rrd, prog, read_seconds, truth, warnings)
-        cache.manifest["warnings"] = warnings
-        _finish(cache, config)
-    except BaseException:
-        cache.abandon()
-        raise
-    return BuildReport(load_bundle(out_dir), cache.results, warnings, cache.wrote)
+        # Sizes and mtimes before the ingest stage hashes the files (see mapping.bundle.scene_file_stats).
+        cache.prepare(_manifest_header(scene, scene_dir, src, scene_file_stats(metadata_files(scene.root))))
+        try:
+            _run_stages(cache, scene, graph, config, src, rrd, prog, read_seconds, truth, warnings)
+            cache.manifest["warnings"] = warnings
+            _finish(cache, config)
+        except BaseException:
+            cache.abandon()
+            raise
+        return BuildReport(load_bundle(out_dir), cache.results, warnings, cache.wrote)
+    finally:
+        cache.release()  # the bundle directory's lock: one build at a time
 
 
 def _run_stages(

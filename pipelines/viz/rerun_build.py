@@ -35,6 +35,7 @@ from mapping.posegraph import PoseGraph
 from mapping.visibility import VisibilityCache
 from pipelines.viz import rerun_world as world
 from pipelines.viz.palette import OVERLAY
+from pipelines.viz.rrd_file import RrdWriter
 
 
 class NullBuildLogger:
@@ -130,13 +131,7 @@ def blueprint(spec: GridSpec, floor_z_m: float) -> rrb.Blueprint:
     )
 
 
-def open_recording(path: Path, recording_id: str, spec: GridSpec, floor_z_m: float) -> Any:
-    """A recording stream saving to `path` with the default blueprint (call `close_recording`)."""
-    rec = rr.RecordingStream("pomp-build-map", recording_id=recording_id)
-    rec.save(str(path), default_blueprint=blueprint(spec, floor_z_m))
-    return rec
-
-
-def close_recording(rec: Any) -> None:
-    rec.flush()
-    rec.disconnect()
+def open_recording(recording_id: str, spec: GridSpec, floor_z_m: float) -> RrdWriter:
+    """A recording with the default blueprint, logged in memory: log to its ``rec``, then
+    ``write(path)`` it (plain file I/O, so a full disk is an OSError: `pipelines.viz.rrd_file`)."""
+    return RrdWriter("pomp-build-map", recording_id, blueprint(spec, floor_z_m))

@@ -28,6 +28,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from pipelines.viz.palette import SWEEP_KINDS, method_colour, method_label
+from pipelines.viz.rrd_file import RrdWriter
 
 #: Bar-chart metrics: entity name → (results key, view title).
 BARS = {"SR": ("sr", "SR"), "APL": ("apl", "APL (moves)"), "ASPPL": ("asppl", "ASPPL")}
@@ -143,9 +144,9 @@ def _log_sweep(rec: Any, methods: Sequence[str], sweep: Sequence[dict[str, Any]]
 
 def write_eval_rrd(path: Path, block: dict[str, Any], methods: Sequence[str], rows: Sequence[dict[str, Any]], sweep: Sequence[dict[str, Any]] | None = None, recording_id: str | None = None) -> Path:
     """Write eval.rrd from the report's results `block`, the episode `rows` and the `sweep` rows."""
-    rec = rr.RecordingStream("pomp_eval", recording_id=recording_id)
     scenes = list(block["scenes"])
-    rec.save(str(path), default_blueprint=_blueprint(scenes, _kinds(sweep)))
+    recording = RrdWriter("pomp_eval", recording_id, _blueprint(scenes, _kinds(sweep)))
+    rec = recording.rec
     note = f" at {SWEEP_KINDS.get(sweep[0]['kind'], sweep[0]['kind'])} {min(float(r['ratio']) for r in sweep):g}" if sweep else ""
     rec.log("summary", rr.TextDocument(summary_markdown(block, methods, note), media_type=rr.MediaType.MARKDOWN), static=True)
     _log_bars(rec, block, methods)
@@ -153,6 +154,5 @@ def write_eval_rrd(path: Path, block: dict[str, Any], methods: Sequence[str], ro
         _log_sweep(rec, methods, sweep, len(scenes) > 1)
     else:
         _log_running_sr(rec, methods, rows)
-    rec.flush()
-    rec.disconnect()
+    recording.write(path)
     return path

@@ -36,6 +36,7 @@ from mapping.avd import AvdScene
 from mapping.bundle import MapBundle
 from pipelines.viz import rerun_world as world
 from pipelines.viz.palette import OVERLAY, belief_rgba
+from pipelines.viz.rrd_file import RrdWriter
 
 #: Logged frames are downscaled to at most this width, pixels; JPEG quality of re-encoded frames.
 FRAME_MAX_WIDTH = 640
@@ -69,11 +70,12 @@ class RunLogger:
     """Writes run.rrd for one episode. Use `NullRunLogger` when logging is off."""
 
     def __init__(self, path: Path, bundle: MapBundle, scene: AvdScene, target: str, recording_id: str) -> None:
-        # The caller passes a temporary path (`common.atomic.atomic_path`) and renames it once
-        # the episode finished, so a failed or interrupted run leaves no run.rrd.
-        self.rec = rr.RecordingStream("pomp-run", recording_id=recording_id)
+        # Logged in memory and written to `path` by `close` (`pipelines.viz.rrd_file`); the caller
+        # passes a temporary path (`common.atomic.atomic_path`) and renames it once the episode
+        # finished, so a failed or interrupted run leaves no run.rrd.
+        self._writer = RrdWriter("pomp-run", recording_id, blueprint(bundle, target))
+        self.rec = self._writer.rec
         self.path = Path(path)
-        self.rec.save(str(self.path), default_blueprint=blueprint(bundle, target))
         self.bundle, self.scene = bundle, scene
         self.floor = bundle.floor_z_m
         grid = bundle.grid
@@ -162,9 +164,8 @@ class RunLogger:
                 self.rec.log(f"metrics/{name}", rr.Scalars([float(value)]))
 
     def close(self) -> None:
-        """Flush everything to the file and close it."""
-        self.rec.flush()
-        self.rec.disconnect()
+        """Write everything logged to the file (OSError if that fails) and end the stream."""
+        self._writer.write(self.path)
 
 
 class NullRunLogger:

@@ -13,6 +13,7 @@ from mapping.avd import AvdScene
 from mapping.bundle import sha256_file
 from common.config import canonical_json
 from common.errors import ConfigError, DataError
+from common.json_files import check_regular_file
 from pipelines.episode.detectors.base import Detector
 from pipelines.episode.detectors.ground_truth import GroundTruthDetector
 from pipelines.episode.detectors.noisy import NOISE_MODELS, NoisyDetector, PerBoxNoisyDetector
@@ -87,11 +88,13 @@ def _sha256_by_stat(path: str, size: int, mtime_ns: int) -> str:
 
 def file_sha256(path: Path) -> str:
     """sha256 of a file, computed once per (path, size, mtime) in this process."""
+    st = check_regular_file(path, DataError, "file")  # a FIFO would block the hash for ever
+    if st is None:
+        raise DataError(f"{path}: file not found")
     try:
-        st = path.stat()
+        return _sha256_by_stat(str(path.resolve()), st.st_size, st.st_mtime_ns)
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror})") from None
-    return _sha256_by_stat(str(path.resolve()), st.st_size, st.st_mtime_ns)
 
 
 def parse_detector_spec(spec: str) -> DetectorSpec:

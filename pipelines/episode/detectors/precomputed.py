@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import numpy as np
 
 from mapping.avd import AvdScene
 from common.errors import DataError
+from common.json_files import read_json_file
 from pipelines.episode.detectors.base import Detection, check_rows, rows_to_detections
 
 
@@ -26,14 +26,9 @@ def load_detections_file(path: str | Path, scene: AvdScene | None = None) -> dic
     image of that scene. Any violation raises `DataError` naming the file and the entry.
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DataError(f"{path}: detections file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path}: cannot read detections file ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    # A regular file of at most 64 MiB, bounded JSON (`common.json_files`): a FIFO or /dev/zero is
+    # refused at once, not read for ever.
+    data = read_json_file(path, DataError, "detections file")
     if not isinstance(data, dict):
         raise DataError(f"{path}: expected an object {{image_name: [[xmin, ymin, xmax, ymax, instance_id, score], ...]}}, got {type(data).__name__}")
     out = {}

@@ -4,7 +4,11 @@ The cache lives under `default_cache_dir` (``$POMP_CACHE_DIR/detections``, else
 ``$XDG_CACHE_HOME/pomp/detections``, else ``~/.cache/pomp/detections``) and is keyed by content
 only: one folder per model (sha256 of the model file) and preprocessing (`PREPROCESSING`), one
 file per frame named by the sha256 of the colour image's bytes. The threshold applies when reading,
-so it is no part of the key. Deleting the folder is always safe.
+so it is no part of the key. Deleting the folder is always safe. A cache folder that cannot be
+written is a one-line error naming it (and ``POMP_CACHE_DIR``), not a problem of the run folder.
+
+A model may return at most `MAX_BOXES_PER_FRAME` boxes a frame; more is a one-line error, checked
+on the output's shape before anything is converted or cached.
 """
 
 from __future__ import annotations
@@ -22,12 +26,19 @@ from mapping.avd import AvdScene
 from mapping.bundle import sha256_file
 from common.config import canonical_json
 from common.errors import ConfigError, DataError
+from common.json_files import check_regular_file, read_json_file
 from pipelines.episode.detectors.base import Detection, check_rows, rows_to_detections
 
 #: How a frame becomes the model's input (`TorchScriptDetector._run`); part of the cache key, so
 #: change it whenever `_run` changes what the model sees.
 PREPROCESSING = {"image": "full-resolution colour frame", "layout": "1x3xHxW", "channels": "RGB", "dtype": "float32", "scale": "1/255"}
 PREPROCESSING_ID = hashlib.sha256(canonical_json(PREPROCESSING).encode()).hexdigest()[:8]
+#: Most boxes a model may return for one frame. Detectors keep ~100 (torchvision's and Detectron2's
+#: default detections per image), an AVD frame holds at most ~20 annotated instances (18 in
+#: Home_003_2), so 10 000 leaves room for raw outputs without non-maximum suppression while
+#: bounding a frame's cache entry (~0.6 MB of JSON) and its float64 copy (0.5 MB); a model gone
+#: wrong (2e7 boxes: a 640 MB cache file a frame) is stopped before anything is converted.
+MAX_BOXES_PER_FRAME = 10_000
 
 
 def default_cache_dir() -> Path:
@@ -52,7 +63,7 @@ class TorchScriptDetector:
         import torch
 
         path = Path(model_path)
-        if not path.is_file():
+        if check_regular_file(path, DataError, "TorchScript model") is None:
             raise DataError(f"{path}: TorchScript model file not found")
         data = path.read_bytes()
         self.model_sha256 = hashlib.sha256(data).hexdigest()
@@ -97,15 +108,19 @@ class TorchScriptDetector:
         self.scene.image(image_name)
         f = self._cache_file(image_name)
         rows = None
-        if f.is_file():
-            try:
-                rows = check_rows(json.loads(f.read_text()), str(f))
-            except (DataError, json.JSONDecodeError, OSError):
-                rows = None  # a damaged cache entry is recomputed
+        try:
+            cached = read_json_file(f, DataError, "cached detections") if f.is_file() else None
+            rows = None if cached is None else check_rows(cached, str(f))
+        except (DataError, OSError):
+            rows = None  # a damaged cache entry is recomputed
         if rows is None:
             rows = self._run(image_name)
-            self.cache_dir.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(f, json.dumps(rows.tolist()))
+            try:
+                self.cache_dir.mkdir(parents=True, exist_ok=True)
+                atomic_write_text(f, json.dumps(rows.tolist()))
+            except OSError as exc:
+                raise DataError(f"{self.cache_dir}: cannot write the detections cache ({exc.strerror or exc}); "
+                                "set POMP_CACHE_DIR to a writable folder") from None
         self._memory[image_name] = rows
         return rows
 
@@ -124,6 +139,9 @@ class TorchScriptDetector:
         if not isinstance(y, torch.Tensor) or y.ndim != 2 or y.shape[1] != 6:
             shape = tuple(y.shape) if isinstance(y, torch.Tensor) else type(y).__name__
             raise DataError(f"{self.model_path}: model output on {image_name} is {shape}, expected a tensor (N, 6) [xmin, ymin, xmax, ymax, instance_id, score]")
+        if y.shape[0] > MAX_BOXES_PER_FRAME:
+            raise DataError(f"{self.model_path}: model output on {image_name} has {y.shape[0]} boxes, more than the {MAX_BOXES_PER_FRAME} "
+                            "a frame may have (keep the best boxes, e.g. after non-maximum suppression)")
         rows = y.detach().to("cpu", torch.float64).numpy()
         if not np.all(np.isfinite(rows)):
             raise DataError(f"{self.model_path}: model output on {image_name} has non-finite values")

@@ -61,8 +61,10 @@ def run(config: RrdConfig, inputs: RrdInputs, out_dir: Path) -> dict[str, Any]:
 
 
 def write_build_rrd(bundle_dir: Path, scene: AvdScene, with_reconstruction: bool, config: RrdConfig) -> None:
-    """build.rrd from the bundle's artefacts and a subsample of the scene's frames (atomic)."""
-    from pipelines.viz.rerun_build import RerunBuildLogger, close_recording, open_recording
+    """build.rrd from the bundle's artefacts and a subsample of the scene's frames (atomic; logged
+    in memory and written with plain file I/O, so a full disk is an OSError, not a hang:
+    `pipelines.viz.rrd_file`)."""
+    from pipelines.viz.rerun_build import RerunBuildLogger, open_recording
 
     graph = PoseGraph.load_npz(str(bundle_dir / FILES["posegraph"]))
     T, _, _ = load_cameras_npz(bundle_dir / FILES["cameras"])
@@ -70,8 +72,8 @@ def write_build_rrd(bundle_dir: Path, scene: AvdScene, with_reconstruction: bool
     vis = VisibilityCache.load_npz(str(bundle_dir / FILES["visibility"]))
     with atomic_path(bundle_dir / FILES["rrd"]) as tmp:
         rid = str(uuid.uuid5(uuid.NAMESPACE_URL, str(bundle_dir.resolve())))
-        rec = open_recording(tmp, recording_id=rid, spec=grid.spec, floor_z_m=scene.floor_z_m)
-        log = RerunBuildLogger(rec, scene.floor_z_m)
+        recording = open_recording(recording_id=rid, spec=grid.spec, floor_z_m=scene.floor_z_m)
+        log = RerunBuildLogger(recording.rec, scene.floor_z_m)
         n = len(scene.images)
         k = min(config.max_frames, n)
         if k > 0:
@@ -86,4 +88,4 @@ def write_build_rrd(bundle_dir: Path, scene: AvdScene, with_reconstruction: bool
         log.log_grid(grid)
         log.log_pose_graph(graph)
         log.log_visibility_count(grid, vis)
-        close_recording(rec)
+        recording.write(tmp)  # checked: the size on disk is what Rerun produced
