@@ -13,6 +13,7 @@ from data_manifests import load_manifest
 from mapping.avd import AvdScene
 from mapping.avd_files import read_annotations
 from common.errors import DataError
+from common.json_files import file_kind
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -88,8 +89,13 @@ def verify_download(root: Path, scenes: list[str] | None = None, check_images: b
             continue
         report.scenes_found.append(name)
         for f in manifest["layout"]["scene_files"]:
-            if not (d / f).is_file():
-                report.problems.append(f"{d / f}: missing")
+            p = d / f
+            if p.is_file():
+                continue
+            if p.exists():  # a FIFO or a folder there is no scene file either
+                report.problems.append(f"{p}: the scene file is {file_kind(p.stat().st_mode)}, not a regular file")
+            else:
+                report.problems.append(f"{p}: missing")
         ann = d / "annotations.json"
         if not ann.is_file():
             continue

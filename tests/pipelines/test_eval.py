@@ -292,18 +292,13 @@ def test_a_failed_check_writes_nothing_and_no_rrd_removes_a_stale_recording(tmp_
 
 
 def test_a_second_run_on_a_locked_folder_fails_at_once(tmp_path):
-    import fcntl
+    import os
 
-    from pipelines.evaluation.report_dir import LOCK
+    from common.locks import FolderLock
 
     _run(tmp_path, methods=("pomp",), episodes=1)
-    with open(tmp_path / "r" / LOCK, "a+") as fh:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running pomp-eval holds it
-        fh.seek(0)
-        fh.truncate()
-        fh.write("4242\n")
-        fh.flush()
-        with pytest.raises(PompError, match=r"another pomp-eval \(pid 4242\) is running"):
+    with FolderLock(tmp_path / "r", "pomp-eval"):  # as a running pomp-eval holds it
+        with pytest.raises(PompError, match=rf"another pomp-eval \(pid {os.getpid()}\) is running"):
             _run(tmp_path, methods=("pomp",), episodes=1)
     out, _ = _run(tmp_path, methods=("pomp",), episodes=1)  # the lock is free again: taken over
     assert out.n_run == 0
