@@ -15,12 +15,14 @@ which no frame integrates is a `DataError`. Open3D threads are set with
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import sys
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -298,6 +300,24 @@ def reconstruct(
     return Reconstruction(verts, tris, colours, floor_z, source, integrated, skipped)
 
 
+@contextlib.contextmanager
+def _c_stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 on /dev/null for the block (what C libraries print there is dropped)."""
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def save_mesh_ply(path: str | Path, rec: Reconstruction) -> None:
     """Write the mesh as binary PLY to `path` (not atomic: callers write a temp name and rename),
     checked: Open3D reports success on a short write (a full disk, a file-size limit), so the file
@@ -311,10 +331,13 @@ def save_mesh_ply(path: str | Path, rec: Reconstruction) -> None:
     mesh.triangle.indices = o3d.core.Tensor(rec.triangles)
     if rec.vertex_colours is not None:
         mesh.vertex.colors = o3d.core.Tensor(rec.vertex_colours.astype(np.float32) / 255.0)
-    if not o3d.t.io.write_triangle_mesh(str(path), mesh, write_ascii=False, compressed=False, print_progress=False):
-        raise OSError(errno.EIO, "Open3D could not write the mesh", str(path))
-    size = Path(path).stat().st_size if Path(path).is_file() else 0
-    v, t, _ = load_mesh_ply(path) if size > 0 else (np.zeros((0, 3)), np.zeros((0, 3)), None)
+    # On a short write RPly prints a line per element to the C stderr and Open3D warns: the failure
+    # is reported once, by the read-back check below.
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), _c_stderr_silenced():
+        if not o3d.t.io.write_triangle_mesh(str(path), mesh, write_ascii=False, compressed=False, print_progress=False):
+            raise OSError(errno.EIO, "Open3D could not write the mesh", str(path))
+        size = Path(path).stat().st_size if Path(path).is_file() else 0
+        v, t, _ = load_mesh_ply(path) if size > 0 else (np.zeros((0, 3)), np.zeros((0, 3)), None)
     if size == 0 or len(v) != len(rec.vertices_m) or len(t) != len(rec.triangles):
         raise OSError(errno.EIO, f"the mesh written is short ({len(v)} of {len(rec.vertices_m)} vertices, {len(t)} of {len(rec.triangles)} "
                       f"triangles read back from {size} bytes): disk full or a file-size limit", str(path))

@@ -44,10 +44,13 @@ class RrdWriter:
         self.rec.disconnect()
         if not data:
             raise OSError(errno.EIO, "Rerun produced an empty recording", str(path))
-        with open(path, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
+        try:
+            with open(path, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as exc:  # name the file: a failed write() does not
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
         on_disk = os.stat(path).st_size
         if on_disk != len(data):
             raise OSError(errno.EIO, f"short write: {on_disk} of {len(data)} bytes on disk", str(path))
