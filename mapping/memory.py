@@ -21,6 +21,8 @@ scenes: within 0.9-2.6x of the blocks it allocates, 1.0-1.3x of the peak memory 
   ~16 bytes per voxel of those blocks.
 - **grid cells**: ~96 bytes a cell of the slice stage's working arrays, the grid covering that
   box (rgbd) or the viewpoints grown by the footprint and the candidate band (posegraph).
+- **render buffers** of a synthetic scene (`render_estimate`, checked by `pomp-make-scene` before
+  it renders): the rays of one position's views, rendered in one batch, at ~200 bytes a ray.
 - **visibility tensors** (`mapping.line_of_sight`): a line-of-sight chunk holds
   ``max(chunk_elements, one position's candidates in range x 2 x grid lines)`` elements at ~64
   bytes each (measured: 40-50), plus the positions x candidates range mask and the output; every

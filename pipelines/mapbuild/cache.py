@@ -36,6 +36,7 @@ from typing import Any, Protocol, TypeVar
 
 from common.atomic import TMP_PREFIX, atomic_write_json, atomic_write_text, remove_stale_temporaries
 from common.locks import FolderLock, FolderLockedError
+from common.output_dir import OutputError, check_output_dir
 from mapping.bundle import MANIFEST, check_schema, file_record, output_matches, read_manifest
 from common.config import canonical_json, config_hash
 from common.errors import BundleError
@@ -149,8 +150,10 @@ class StageCache:
         of another schema version or of another scene."""
         d = self.dir
         try:
-            if d.exists() and not d.is_dir():
-                raise BundleError(f"{d}: exists and is not a directory")
+            check_output_dir(d, "bundle", "bundle directory")  # not inside a scene or a bundle, not another command's folder
+        except OutputError as exc:
+            raise BundleError(str(exc)) from None
+        try:
             if d.is_dir():
                 self._take_lock()
             entries = list(d.iterdir()) if d.is_dir() else []

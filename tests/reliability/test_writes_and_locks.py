@@ -99,6 +99,15 @@ def test_an_output_folder_of_something_else_is_refused(world, command, what) -> 
         assert not out.exists()
 
 
+@pytest.mark.parametrize("inside", ["jpg_rgb", "bundle"])
+def test_a_bundle_inside_a_scene_or_a_bundle_is_refused(world, inside) -> None:
+    parent = world["scene"] / "jpg_rgb" if inside == "jpg_rgb" else world["bundle"]
+    before = _tree(parent)
+    line = cli_error(build_command, [world["scene"], "-o", parent / "new", "--source", "posegraph", "--no-rrd", "--no-progress"])
+    assert "lies inside" in line and str(parent / "new") in line, line
+    assert _tree(parent) == before
+
+
 @pytest.mark.parametrize("command", ["pomp-run", "pomp-eval"])
 def test_another_commands_folder_or_unrelated_files_are_refused(world, tmp_path, command) -> None:
     other = world["report"] if command == "pomp-run" else world["run"]
