@@ -20,14 +20,13 @@ An EAT equivalence group (several instance ids) is written under its smallest in
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from common.errors import DataError
-from common.json_keys import unique_keys
+from common.json_files import read_json_file
 from pipelines.avdb.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, read_benchmark_files
 
 #: AVD's action ids of the AOS format.
@@ -60,12 +59,7 @@ def aos_paths(rows: Iterable[Mapping[str, Any]], instance_id: Mapping[tuple[str,
 def read_aos_file(path: str | Path) -> dict[str, dict[str, dict[str, list[int]]]]:
     """A model-output file, checked for shape (`DataError` naming the entry)."""
     p = Path(path)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"), object_pairs_hook=unique_keys(DataError, p))
-    except FileNotFoundError:
-        raise DataError(f"{p}: paths file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{p}: not a readable JSON file ({exc})".splitlines()[0]) from None
+    data = read_json_file(p, DataError, "paths file")  # a regular file, bounded (`common.json_files`)
     if not isinstance(data, dict):
         raise DataError(f"{p}: expected {{scene: {{instance id: {{start image: [action ids]}}}}}}")
     if not data:
