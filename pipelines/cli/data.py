@@ -1,4 +1,4 @@
-"""pomp-data: look at AVD scenes and check downloads."""
+"""pomp-data: look at AVD scenes, check downloads, score AOS paths, calibrate detectors."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from mapping.datasets import default_avd_root, summarize_scene, verify_download
 from pipelines.cli.errors import one_line_errors
 
 
-@click.group(help="Inspect AVD scene folders (real or synthetic) and verify an AVD download.")
+@click.group(help="Inspect AVD scene folders (real or synthetic), verify an AVD download, score AOS paths, calibrate a detector.")
 def command() -> None:
     pass
 
@@ -86,3 +86,32 @@ def score_aos_command(paths_json: Path, scene_dirs: tuple[Path, ...], as_json: b
     click.echo(f"{'scenes':<14} {'episodes':>8} {'SR':>6} {'APL':>7} {'ASPPL':>7} {'closest':>8}")
     for name, s in rows:
         click.echo(f"{name:<14} {s['episodes']:>8} {fmt(s['sr'], 3):>6} {fmt(s['apl'], 1):>7} {fmt(s['asppl'], 3):>7} {fmt(s['asppl_closest'], 3):>8}")
+
+
+@command.command("calibrate-detector", help="Measure DETECTOR's per-frame miss and false-positive rates on the SCENE_DIRs' ground-truth "
+                 "boxes (every frame once per present target: missed if the target is annotated and not reported, a false positive if it "
+                 "is reported and not annotated; pooled over the scenes' present instances) and write them, with their frame counts and "
+                 "95 % intervals, to a model file that any detector spec takes: file:PATH,model=M.json or torchscript:PATH,model=M.json. "
+                 "A {scene} in DETECTOR is replaced by each scene folder's name.")
+@click.argument("detector")
+@click.argument("scene_dirs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("-o", "--output", "output", required=True, type=click.Path(path_type=Path), help="The model file to write (JSON).")
+@click.option("--per-target", is_flag=True, help="Also keep each instance's own rates (a target then uses its own; default: one pooled model).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
+@one_line_errors
+def calibrate_detector_command(detector: str, scene_dirs: tuple[Path, ...], output: Path, per_target: bool, as_json: bool) -> None:
+    from pipelines.episode.detectors.calibrate import calibrate_detector, summary
+
+    cal = calibrate_detector(detector, list(scene_dirs), per_target=per_target)
+    path = cal.write(output)
+    if as_json:
+        click.echo(json.dumps(summary(cal) | {"model_file": str(path)}))
+        return
+    click.echo(f"{'scene':<14} {'miss':>7} {'frames':>7} {'false pos.':>10} {'frames':>7}")
+    for s in cal.scenes:
+        click.echo(f"{s.name:<14} {s.miss.rate:>7.3f} {s.miss.trials:>7} {s.false_positive.rate:>10.3f} {s.false_positive.trials:>7}")
+    m, f = cal.pooled.miss_estimate, cal.pooled.false_positive_estimate
+    assert m is not None and f is not None
+    click.echo(f"pooled: miss {m.rate:.3f} [{m.interval_95[0]:.3f}, {m.interval_95[1]:.3f}] of {m.trials} frames, false positive "
+               f"{f.rate:.3f} [{f.interval_95[0]:.3f}, {f.interval_95[1]:.3f}] of {f.trials} frames (95 % intervals)")
+    click.echo(f"model written to {path}; use it as file:PATH,model={path} or torchscript:PATH,model={path}")

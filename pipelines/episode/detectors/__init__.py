@@ -18,11 +18,11 @@ empty". Specs:
     probability Q, independently, with the draws fixed per frame for a seed: frame ``f`` uses
     ``numpy.random.default_rng([S, crc32(f)])`` and one uniform number per box of the frame in
     annotation order. Keys may be omitted (R, Q, S default 0); R, Q in [0, 1].
-``file:PATH[,threshold=T]``
+``file:PATH[,threshold=T,model=M.json]``
     Precomputed detections, a JSON object (see `load_detections_file` for the schema),
     ``{image_name: [[xmin, ymin, xmax, ymax, instance_id, score], ...]}``; boxes scoring below T
     (default 0.5) are dropped. Frames not in the file have no detections.
-``torchscript:PATH[,threshold=T,device=auto]``
+``torchscript:PATH[,threshold=T,device=auto,model=M.json]``
     A TorchScript module run on the frames. Input: float32 ``(1, 3, H, W)`` RGB in [0, 1] (the
     full AVD colour image). Output: a tensor ``(N, 6)`` of ``[xmin, ymin, xmax, ymax,
     instance_id, score]`` in that image's pixels. Raw outputs are cached on disk, keyed by the
@@ -31,6 +31,14 @@ empty". Specs:
     uses CUDA when torch sees a GPU.
 
 Boxes from files and models are rounded to integer pixels and clipped to the image.
+
+Every detector also declares its *detector model*, the per-frame miss and false-positive
+probabilities of its output (`pipelines.episode.detectors.model`; ``detector.model`` pooled over the
+scene's present targets, ``detector.model_for(target_ids)`` for one): ``gt`` is exact (0 / 0), a
+``noisy:`` detector derives them from its noise model (`pipelines.episode.detectors.rates`), and a
+``file:`` or ``torchscript:`` detector reads them from the model file ``model=M.json`` (written by
+``pomp-data calibrate-detector``; its sha256 is part of the detector's fingerprint), else takes
+the stated default `UNCALIBRATED` (0 / 0). (``noisy:``'s own ``model=`` names its noise model.)
 Bad specs, files and models raise `PompError` subclasses with one line naming what is wrong.
 """
 
@@ -38,12 +46,14 @@ from __future__ import annotations
 
 from pipelines.episode.detectors.base import Detection, Detector
 from pipelines.episode.detectors.ground_truth import GroundTruthDetector
+from pipelines.episode.detectors.model import EXACT, UNCALIBRATED, DetectorModel, detector_model, planner_detector_config
 from pipelines.episode.detectors.noisy import NOISE_MODELS, NoisyDetector, PerBoxNoisyDetector
 from pipelines.episode.detectors.parse import DETECTOR_KINDS, parse_detector
 from pipelines.episode.detectors.precomputed import FileDetector, load_detections_file
 from pipelines.episode.detectors.torchscript import TorchScriptDetector, default_cache_dir
 
 __all__ = [
-    "DETECTOR_KINDS", "NOISE_MODELS", "Detection", "Detector", "FileDetector", "GroundTruthDetector", "NoisyDetector",
-    "PerBoxNoisyDetector", "TorchScriptDetector", "default_cache_dir", "load_detections_file", "parse_detector",
+    "DETECTOR_KINDS", "EXACT", "NOISE_MODELS", "UNCALIBRATED", "Detection", "Detector", "DetectorModel", "FileDetector",
+    "GroundTruthDetector", "NoisyDetector", "PerBoxNoisyDetector", "TorchScriptDetector", "default_cache_dir", "detector_model",
+    "load_detections_file", "parse_detector", "planner_detector_config",
 ]

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from mapping.avd import AvdScene
 from pipelines.episode.detectors.base import BACKGROUND_ID, Detection, best_first
+from pipelines.episode.detectors.model import EXACT, DetectorModel
 
 
 @dataclass
@@ -15,6 +16,14 @@ class GroundTruthDetector:
 
     scene: AvdScene
     spec: str = "gt"
+
+    @property
+    def model(self) -> DetectorModel:
+        """Exact: never a miss, never a false positive."""
+        return EXACT
+
+    def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
+        return EXACT
 
     def detect(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
         return best_first([Detection(b, 1.0) for b in self.scene.image(image_name).boxes if b.instance_id in target_ids])

@@ -12,6 +12,9 @@
   instance's box is relabelled with probability ``fp``, independently per box, with draws fixed per
   frame for a seed (`PerBoxNoisyDetector`). In a cluttered scene ``fp`` = 0.2 puts a false target
   in nearly every frame: a different experiment from the paper's.
+
+Both declare their per-frame miss and false-positive probabilities (``model``, ``model_for``):
+the expectation under their noise model, derived in `pipelines.episode.detectors.rates`.
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from mapping.avd import AvdScene
 from mapping.avd_files import Box
 from pipelines.episode.detectors.base import BACKGROUND_ID, Detection, best_first
 from pipelines.episode.detectors.ground_truth import others_as_themselves
+from pipelines.episode.detectors.model import DetectorModel
+from pipelines.episode.detectors.rates import declared_model, exact_count
 
 #: The ``model=`` values of ``noisy:``, the default first.
 NOISE_MODELS = ("counts", "per-box")
@@ -39,11 +44,6 @@ NOISE_MODEL_DEFINITIONS = {
         "false-positive": "each box of another instance relabelled as the target with probability r, independently, fixed per frame for a seed",
     },
 }
-
-
-def exact_count(ratio: float, n: int) -> int:
-    """``round(ratio * n)``, halves rounded up (not to even): the paper's "r × N boxes"."""
-    return int(np.floor(ratio * n + 0.5))
 
 
 def target_key(target_ids: frozenset[int]) -> str:
@@ -108,6 +108,18 @@ class NoisyDetector:
     seed: int
     spec: str = ""
     _drawn: dict[frozenset[int], NoisyScene] = field(default_factory=dict, repr=False)
+    _models: dict[frozenset[int] | None, DetectorModel] = field(default_factory=dict, repr=False)
+
+    @property
+    def model(self) -> DetectorModel:
+        """Its per-frame rates pooled over the scene's present targets (`pipelines.episode.detectors.rates`)."""
+        return self.model_for(None)
+
+    def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
+        """Its per-frame rates for a target (None: pooled), the expectation over the seed's draw."""
+        if target_ids not in self._models:
+            self._models[target_ids] = declared_model(self.scene, "counts", self.miss, self.fp, target_ids)
+        return self._models[target_ids]
 
     def noisy_scene(self, target_ids: frozenset[int]) -> NoisyScene:
         """The target's corruption (drawn once, then kept)."""
@@ -143,6 +155,18 @@ class PerBoxNoisyDetector:
     fp: float
     seed: int
     spec: str = ""
+    _models: dict[frozenset[int] | None, DetectorModel] = field(default_factory=dict, repr=False)
+
+    @property
+    def model(self) -> DetectorModel:
+        """Its per-frame rates pooled over the scene's present targets (`pipelines.episode.detectors.rates`)."""
+        return self.model_for(None)
+
+    def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
+        """Its per-frame rates for a target (None: pooled): per box R and Q, per frame the module's formulas."""
+        if target_ids not in self._models:
+            self._models[target_ids] = declared_model(self.scene, "per-box", self.miss, self.fp, target_ids)
+        return self._models[target_ids]
 
     def frame_draws(self, image_name: str) -> np.ndarray:
         """float64 (n_boxes,) uniform draws of a frame: fixed for (seed, image name)."""

@@ -15,6 +15,7 @@ from common.config import canonical_json
 from common.errors import ConfigError, DataError
 from pipelines.episode.detectors.base import Detector
 from pipelines.episode.detectors.ground_truth import GroundTruthDetector
+from pipelines.episode.detectors.model_file import read_model_file
 from pipelines.episode.detectors.noisy import NOISE_MODELS, NoisyDetector, PerBoxNoisyDetector
 from pipelines.episode.detectors.precomputed import FileDetector, load_detections_file
 from pipelines.episode.detectors.torchscript import TorchScriptDetector
@@ -64,20 +65,26 @@ class DetectorSpec:
         kind: one of `DETECTOR_KINDS`.
         path: the detections file or model (``file``, ``torchscript``), else None.
         options: the parsed options with their defaults filled in.
+        model_path: the detector model file (``model=M.json`` of ``file`` and ``torchscript``), else None.
     """
 
     text: str
     kind: str
     path: Path | None
     options: dict[str, Any]
+    model_path: Path | None = None
 
     def fingerprint(self) -> str:
         """What the detections depend on, as a string: the options, and for a file or a model the
         sha256 of its bytes (never its path), so a changed file is a different detector and a
-        moved one the same."""
+        moved one the same; likewise the sha256 of a model file (``model=M.json``), whose rates
+        the episode may act on."""
         opts = {k: v for k, v in sorted(self.options.items()) if k != "device"}  # the device does not change the boxes
         content = file_sha256(self.path) if self.path is not None else None
-        return canonical_json({"kind": self.kind, "options": opts, "content_sha256": content})
+        out = {"kind": self.kind, "options": opts, "content_sha256": content}
+        if self.model_path is not None:  # only then, so the fingerprints of specs without one stay as they were
+            out["model_sha256"] = file_sha256(self.model_path)
+        return canonical_json(out)
 
 
 @lru_cache(maxsize=64)
@@ -92,6 +99,14 @@ def file_sha256(path: Path) -> str:
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror})") from None
     return _sha256_by_stat(str(path.resolve()), st.st_size, st.st_mtime_ns)
+
+
+def _model_path(opts: dict[str, Any], kind: str) -> Path | None:
+    if "model" not in opts:
+        return None
+    if not opts["model"]:
+        raise ConfigError(f"detector {kind!r}: model= needs the path of a detector model file (pomp-data calibrate-detector writes one)")
+    return Path(opts["model"])
 
 
 def parse_detector_spec(spec: str) -> DetectorSpec:
@@ -113,26 +128,28 @@ def parse_detector_spec(spec: str) -> DetectorSpec:
             raise ConfigError(f"detector 'noisy': model={opts['model']!r} is not one of {', '.join(NOISE_MODELS)}" + (f"; did you mean {near[0]!r}?" if near else ""))
         return DetectorSpec(spec, kind, None, opts)
     if kind == "file":
-        path, rest_opts = _split_path(rest, ("threshold",))
+        path, rest_opts = _split_path(rest, ("threshold", "model"))
         if not path:
-            raise ConfigError("detector 'file' needs a path: file:PATH[,threshold=T]")
-        opts = _parse_options(rest_opts, {"threshold": float}, "file")
-        return DetectorSpec(spec, kind, Path(path), {"threshold": _threshold(opts.get("threshold", 0.5))})
+            raise ConfigError("detector 'file' needs a path: file:PATH[,threshold=T,model=M.json]")
+        opts = _parse_options(rest_opts, {"threshold": float, "model": str}, "file")
+        return DetectorSpec(spec, kind, Path(path), {"threshold": _threshold(opts.get("threshold", 0.5))}, _model_path(opts, kind))
     if kind == "torchscript":
-        path, rest_opts = _split_path(rest, ("threshold", "device"))
+        path, rest_opts = _split_path(rest, ("threshold", "device", "model"))
         if not path:
-            raise ConfigError("detector 'torchscript' needs a path: torchscript:PATH[,threshold=T,device=auto]")
-        opts = _parse_options(rest_opts, {"threshold": float, "device": str}, "torchscript")
-        return DetectorSpec(spec, kind, Path(path), {"threshold": _threshold(opts.get("threshold", 0.5)), "device": opts.get("device", "auto")})
+            raise ConfigError("detector 'torchscript' needs a path: torchscript:PATH[,threshold=T,device=auto,model=M.json]")
+        opts = _parse_options(rest_opts, {"threshold": float, "device": str, "model": str}, "torchscript")
+        options = {"threshold": _threshold(opts.get("threshold", 0.5)), "device": opts.get("device", "auto")}
+        return DetectorSpec(spec, kind, Path(path), options, _model_path(opts, kind))
     near = difflib.get_close_matches(kind, DETECTOR_KINDS, n=1, cutoff=0.0)
-    raise ConfigError(f"unknown detector {spec!r}; kinds: gt, noisy:miss=R,fp=Q,seed=S[,model=counts|per-box], file:PATH, torchscript:PATH" + (f" (did you mean {near[0]!r}?)" if near else ""))
+    raise ConfigError(f"unknown detector {spec!r}; kinds: gt, noisy:miss=R,fp=Q,seed=S[,model=counts|per-box], file:PATH[,model=M.json], torchscript:PATH[,model=M.json]" + (f" (did you mean {near[0]!r}?)" if near else ""))
 
 
 def parse_detector(spec: str, scene: AvdScene, cache_dir: str | Path | None = None) -> Detector:
     """The detector a ``--detector`` spec names, for `scene` (see the package docstring).
 
     `cache_dir` is the root of the TorchScript detections cache (default `default_cache_dir`).
-    Raises `ConfigError` for a bad spec, `DataError` for a bad detections file or model.
+    Raises `ConfigError` for a bad spec, `DataError` for a bad detections file, model or detector
+    model file (``model=M.json``, read here: `pipelines.episode.detectors.model_file`).
     """
     d = parse_detector_spec(spec)
     if d.kind == "gt":
@@ -140,6 +157,7 @@ def parse_detector(spec: str, scene: AvdScene, cache_dir: str | Path | None = No
     if d.kind == "noisy":
         cls = NoisyDetector if d.options["model"] == "counts" else PerBoxNoisyDetector
         return cls(scene, d.options["miss"], d.options["fp"], d.options["seed"], d.text)
+    model_file = read_model_file(d.model_path) if d.model_path is not None else None
     if d.kind == "file":
-        return FileDetector(scene, load_detections_file(d.path, scene), d.options["threshold"], d.text)
-    return TorchScriptDetector(scene, d.path, d.options["threshold"], d.options["device"], cache_dir, d.text)
+        return FileDetector(scene, load_detections_file(d.path, scene), d.options["threshold"], d.text, model_file)
+    return TorchScriptDetector(scene, d.path, d.options["threshold"], d.options["device"], cache_dir, d.text, model_file)

@@ -11,6 +11,8 @@ import numpy as np
 from mapping.avd import AvdScene
 from common.errors import DataError
 from pipelines.episode.detectors.base import Detection, check_rows, rows_to_detections
+from pipelines.episode.detectors.model import DetectorModel
+from pipelines.episode.detectors.model_file import ModelFile, file_model_for
 
 
 def load_detections_file(path: str | Path, scene: AvdScene | None = None) -> dict[str, np.ndarray]:
@@ -52,6 +54,17 @@ class FileDetector:
     detections: dict[str, np.ndarray]
     threshold: float = 0.5
     spec: str = ""
+    model_file: ModelFile | None = None
+    """Its calibration (``model=M.json``), else None (`pipelines.episode.detectors.model.UNCALIBRATED`)."""
+
+    @property
+    def model(self) -> DetectorModel:
+        """Its per-frame rates: the model file's pooled ones, else ``UNCALIBRATED``."""
+        return file_model_for(self.model_file, self.scene, None)
+
+    def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
+        """The model file's rates for a target (`ModelFile.model_for`), else `model`."""
+        return file_model_for(self.model_file, self.scene, target_ids)
 
     def detect(self, image_name: str, target_ids: frozenset[int]) -> list[Detection]:
         self.scene.image(image_name)  # an unknown frame is an error, not "no detection"
@@ -60,3 +73,4 @@ class FileDetector:
             return []
         k = self.scene.intrinsics
         return rows_to_detections(rows, target_ids, self.threshold, k.width, k.height)
+

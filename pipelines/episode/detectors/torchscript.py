@@ -23,6 +23,8 @@ from mapping.bundle import sha256_file
 from common.config import canonical_json
 from common.errors import ConfigError, DataError
 from pipelines.episode.detectors.base import Detection, check_rows, rows_to_detections
+from pipelines.episode.detectors.model import DetectorModel
+from pipelines.episode.detectors.model_file import ModelFile, file_model_for
 
 #: How a frame becomes the model's input (`TorchScriptDetector._run`); part of the cache key, so
 #: change it whenever `_run` changes what the model sees.
@@ -42,13 +44,15 @@ class TorchScriptDetector:
     """A TorchScript detector (``torchscript:``) with an on-disk cache of raw outputs (see the module).
 
     Attributes:
+        network: the loaded TorchScript module (``model`` is the detector model, as on every detector).
         model_sha256: sha256 of the model file (hex).
         cache_dir: folder of this model's (and preprocessing's) cached frames.
         forward_calls: how many frames the model actually ran on (the cache makes it once each).
+        model_file: its calibration (``model=M.json``), else None.
     """
 
     def __init__(self, scene: AvdScene, model_path: str | Path, threshold: float = 0.5, device: str = "auto",
-                 cache_dir: str | Path | None = None, spec: str = "") -> None:
+                 cache_dir: str | Path | None = None, spec: str = "", model_file: ModelFile | None = None) -> None:
         import torch
 
         path = Path(model_path)
@@ -65,11 +69,11 @@ class TorchScriptDetector:
         try:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="`torch.jit.load` is deprecated", category=DeprecationWarning)
-                self.model = torch.jit.load(str(path), map_location=self.device)
+                self.network = torch.jit.load(str(path), map_location=self.device)
         except Exception as exc:  # torch raises RuntimeError, ValueError, zip errors...: all mean "not loadable"
             msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise DataError(f"{path}: not a loadable TorchScript model ({msg})") from None
-        self.model.eval()
+        self.network.eval()
         self.scene = scene
         self.threshold = float(threshold)
         self.spec = spec
@@ -80,6 +84,16 @@ class TorchScriptDetector:
         self.cache_dir = root / f"{self.model_sha256[:16]}-{PREPROCESSING_ID}"
         self.forward_calls = 0
         self._memory: dict[str, np.ndarray] = {}
+        self.model_file = model_file
+
+    @property
+    def model(self) -> DetectorModel:
+        """Its per-frame rates: the model file's pooled ones (``model=M.json``), else `UNCALIBRATED`."""
+        return file_model_for(self.model_file, self.scene, None)
+
+    def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
+        """The model file's rates for a target, else `UNCALIBRATED`."""
+        return file_model_for(self.model_file, self.scene, target_ids)
 
     def _cache_file(self, image_name: str) -> Path:
         """``<cache_dir>/<sha256 of the colour frame's bytes, 32 hex digits>.json``."""
@@ -116,7 +130,7 @@ class TorchScriptDetector:
         x = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).to(torch.float32).div_(255.0)[None].to(self.device)
         try:
             with torch.inference_mode():
-                y = self.model(x)
+                y = self.network(x)
         except Exception as exc:
             msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise DataError(f"{self.model_path}: model failed on {image_name} ({msg})") from None
