@@ -27,7 +27,7 @@ from common.errors import DataError
 from mapping.avd import AvdScene, load_scene
 from pipelines.episode.detectors.base import Detector
 from pipelines.episode.detectors.model import DetectorModel, RateEstimate, measured_model
-from pipelines.episode.detectors.model_file import write_model_file
+from pipelines.episode.detectors.model_file import read_model_file, write_model_file
 from pipelines.episode.detectors.parse import parse_detector, parse_detector_spec
 from pipelines.episode.detectors.rates import present_targets
 
@@ -128,7 +128,9 @@ def calibrate_detector(spec: str, scene_dirs: Sequence[str | Path], per_target: 
     """Measure a detector's per-frame rates on `scene_dirs` (the module docstring)."""
     if not scene_dirs:
         raise DataError("calibrate-detector needs at least one scene folder")
-    parse_detector_spec(spec.replace("{scene}", "scene"))  # a bad spec fails before any scene is read
+    d = parse_detector_spec(spec.replace("{scene}", "scene"))  # a bad spec or model file fails before any scene is read
+    if d.model_path is not None and "{scene}" not in str(d.model_path):
+        read_model_file(d.model_path)
     return Calibration(spec, tuple(calibrate_scene(spec, d) for d in scene_dirs), per_target)
 
 
