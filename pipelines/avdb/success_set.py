@@ -11,13 +11,18 @@ Success in the AVD benchmark means the final pose is one of the target's success
 - Otherwise (the real scenes in ../shared/avd) the set is derived by a rule that follows AVD's
   idea, "the target's box is large and near the image centre", configured by
   `SuccessRuleConfig`: the images that have a box of the target with area at least
-  ``min_box_area_fraction`` of the image and centre offset at most ``max_centre_offset``
-  (``max(|u - W/2| / (W/2), |v - H/2| / (H/2))`` of the box centre, 0 = centred, 1 = at the edge),
+  ``min_box_area_fraction`` of the image and, for the rule ``largest-centred`` (the default),
+  centre offset at most ``max_centre_offset`` (``max(|u - W/2| / (W/2), |v - H/2| / (H/2))`` of
+  the box centre, 0 = centred, 1 = at the edge; default 0.5, the middle half of the frame),
   ranked by their largest target box (ties: image name), the first ``n_images`` of them.
   If no image passes the filters, the single image with the largest target box is the set, so
-  every target that appears in the scene has a non-empty success set. The default
-  (``n_images=5``, no filters) is what AVD's own environment used before the benchmark files
-  shipped: the 5 images with the largest box of the target.
+  every target that appears in the scene has a non-empty success set. The rule ``largest``
+  (``success_rule.derived=largest``; the same as ``largest-centred`` with ``max_centre_offset=1``)
+  has no centre filter: with ``n_images=5`` it is what AVD's own environment used before the
+  benchmark files shipped, the 5 images with the largest box of the target, and it was this
+  toolkit's default until issue 21. It is a poor proxy: on Home_001_2 those are nearly all views
+  with the object at the image edge, which no docking that faces the object stops at (POMP SR
+  0.03 under EAT, below the random walk's; docs/results.md).
 
 Shortest path lengths, in moves like `pipelines.avdb.metrics`'s path length, two of them as in
 AVD's ``shortest_path_lengths.json``: to the nearest success-set image, and to the *closest* one
@@ -32,6 +37,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -41,6 +47,9 @@ from common.errors import DataError
 from mapping.posegraph import POMP_ACTIONS, PoseGraph
 from pipelines.avdb.files import DESTINATIONS, SHORTEST_PATH_LENGTHS, BenchmarkFiles, scene_benchmark_files
 
+#: The derived rules' names (`SuccessRuleConfig.derived`), the default first.
+DERIVED_RULES = ("largest-centred", "largest")
+
 
 @dataclass(frozen=True)
 class SuccessRuleConfig:
@@ -48,15 +57,22 @@ class SuccessRuleConfig:
 
     use_benchmark_files: bool = True
     """Read ``AVDB/destination_images.json`` when the scene has it (else always derive)."""
+    derived: Literal["largest-centred", "largest"] = "largest-centred"
+    """Derived rule, a name: ``largest-centred``, the images with the largest target box centred
+    within `max_centre_offset`; ``largest``, the same without the centre filter (the default
+    before issue 21, AVD's environment's rule before its benchmark files)."""
     n_images: int = 5
     """Derived rule: at most this many images, those with the largest target box."""
     min_box_area_fraction: float = 0.0
     """Derived rule: a target box must cover at least this fraction of the image area."""
-    max_centre_offset: float = 1.0
-    """Derived rule: largest offset of the box centre from the image centre, as a fraction of the
-    half-width / half-height (0 = centred, 1 = anywhere in the image)."""
+    max_centre_offset: float = 0.5
+    """Derived rule ``largest-centred``: largest offset of the box centre from the image centre,
+    as a fraction of the half-width / half-height (0 = centred, 0.5 = the middle half, 1 =
+    anywhere in the image)."""
 
     def __post_init__(self) -> None:
+        if self.derived not in DERIVED_RULES:
+            raise ValueError(f"derived must be one of {', '.join(DERIVED_RULES)}, got {self.derived!r}")
         if self.n_images < 1:
             raise ValueError(f"n_images must be >= 1, got {self.n_images}")
         if not 0.0 <= self.min_box_area_fraction <= 1.0:
@@ -71,7 +87,8 @@ class SuccessSet:
 
     Attributes:
         images: image names, in the file's order or best-ranked first.
-        source: ``AVDB/destination_images.json`` or ``rule:n=..,min_area=..,max_offset=..``.
+        source: ``AVDB/destination_images.json`` or the derived rule (`rule_source`:
+            ``rule:largest-centred,n=5,min_area=0,max_offset=0.5``, ``rule:largest,n=5,min_area=0``).
     """
 
     images: tuple[str, ...]
@@ -89,6 +106,17 @@ def _from_benchmark(files: BenchmarkFiles, target_ids: frozenset[int]) -> tuple[
     return tuple(out) or None
 
 
+def centre_offset(centre_px: tuple[float, float], width: float, height: float) -> float:
+    """``max(|u - W/2| / (W/2), |v - H/2| / (H/2))`` of a box centre: 0 centred, 1 at the edge."""
+    return max(abs(centre_px[0] - width / 2) / (width / 2), abs(centre_px[1] - height / 2) / (height / 2))
+
+
+def rule_source(rule: SuccessRuleConfig) -> str:
+    """How a derived success set names its rule (`SuccessSet.source`)."""
+    offset = f",max_offset={rule.max_centre_offset:g}" if rule.derived == "largest-centred" else ""
+    return f"rule:{rule.derived},n={rule.n_images},min_area={rule.min_box_area_fraction:g}{offset}"
+
+
 def derive_success_set(scene: AvdScene, target_ids: frozenset[int], rule: SuccessRuleConfig = SuccessRuleConfig()) -> tuple[str, ...]:
     """The derived rule of the module docstring; empty only if the target has no box at all."""
     k = scene.intrinsics
@@ -104,7 +132,7 @@ def derive_success_set(scene: AvdScene, target_ids: frozenset[int], rule: Succes
             b.area_px
             for b in boxes
             if b.area_px >= rule.min_box_area_fraction * w * h
-            and max(abs(b.centre_px[0] - w / 2) / (w / 2), abs(b.centre_px[1] - h / 2) / (h / 2)) <= rule.max_centre_offset
+            and (rule.derived == "largest" or centre_offset(b.centre_px, w, h) <= rule.max_centre_offset)
         ]
         if good:
             passing.append((max(good), im.name))
@@ -128,8 +156,7 @@ def success_set(scene: AvdScene, target_ids: frozenset[int], rule: SuccessRuleCo
     images = derive_success_set(scene, frozenset(target_ids), rule)
     if not images:
         raise DataError(f"{scene.root}: no image shows target ids {sorted(target_ids)}, so its success set is empty")
-    source = f"rule:n={rule.n_images},min_area={rule.min_box_area_fraction:g},max_offset={rule.max_centre_offset:g}"
-    return SuccessSet(images, source)
+    return SuccessSet(images, rule_source(rule))
 
 
 def success_images(scene: AvdScene, target_ids: frozenset[int], rule: SuccessRuleConfig = SuccessRuleConfig()) -> list[str]:

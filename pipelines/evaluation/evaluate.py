@@ -16,6 +16,7 @@ from data_manifests import load_manifest
 from common.errors import PompError
 from mapping.memory import MemoryEstimate, check_within_budget, memory_budget_bytes
 from pipelines.avdb.metrics import CRITERIA
+from pipelines.avdb.success_set import rule_source
 from pipelines.episode.provenance import ContentProvenance
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
 from pipelines.evaluation.config import EvalConfig, Experiment
@@ -101,6 +102,9 @@ def report_context(infos: Sequence[SceneInfo], plan: Sequence[PlannedEpisode], p
     groups = load_manifest("eat")["equivalence_groups"]
     by_scene = {i.scene: i for i in infos}
     sources = {i.scene: {**i.benchmark_sources, "starts": starts_source(protocol, i, config.protocol)} for i in infos}
+    for i in infos:  # a derived success set names its rule (the default changed in issue 21)
+        if not config.success_rule.use_benchmark_files or not i.benchmark_sources.get("success_set", "").startswith("AVDB/"):
+            sources[i.scene]["success_set"] = f"derived rule {rule_source(config.success_rule)} (pipelines/avdb/success_set.py)"
     ids = {}
     for p in plan:
         info = by_scene[p.scene]

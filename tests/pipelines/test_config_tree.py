@@ -97,8 +97,10 @@ def _legacy_key(spec: EpisodeSpec, planner: list[str], success_rule: list[str] =
 @pytest.mark.parametrize("overrides, planner, rule, docking", [
     ((), [], [], []),
     (("planner.verification.enabled=false",), ["verification.enabled=false"], [], []),
-    (("planner.search.n_simulations=64", "success_rule.max_centre_offset=0.5", "docking.replan_min_shift_m=0.5"),
-     ["search.n_simulations=64"], ["max_centre_offset=0.5"], ["replan_min_shift_m=0.5"]),
+    # (max_centre_offset=0.5 is the default since issue 21: a folder written with it re-runs once, its
+    # episodes' resolved success rule now has the `derived` key)
+    (("planner.search.n_simulations=64", "success_rule.max_centre_offset=0.25", "docking.replan_min_shift_m=0.5"),
+     ["search.n_simulations=64"], ["max_centre_offset=0.25"], ["replan_min_shift_m=0.5"]),
 ])  # fmt: skip
 def test_episodes_keep_their_keys(overrides, planner, rule, docking):
     spec = EpisodeSpec("/b", "t", "s.jpg", "pomp", "gt", 100, 3, episode_settings(overrides))

@@ -41,12 +41,31 @@ def scene_dir(tmp_path):
     return write_box_scene(tmp_path / "Home_902_1", n_positions=2, boxes_per_image=_boxes)
 
 
-def test_default_rule_is_the_five_largest_boxes(scene_dir):
+def test_default_rule_is_the_five_largest_centred_boxes(scene_dir):
     scene = load_scene(scene_dir)
     names = [im.name for im in scene.images]
     ds = success_set(scene, frozenset({COKE}))
-    assert ds.images == tuple(names[i] for i in (23, 22, 21, 20, 19))
-    assert ds.source.startswith("rule:n=5")
+    assert ds.images == tuple(names[i] for i in (22, 20, 18, 16, 14))  # the odd images' boxes are at the left edge
+    assert ds.source == "rule:largest-centred,n=5,min_area=0,max_offset=0.5"
+
+
+@pytest.mark.parametrize("rule", [SuccessRuleConfig(derived="largest"), SuccessRuleConfig(max_centre_offset=1.0)])
+def test_the_old_rule_is_selectable_by_name(scene_dir, rule):
+    """``success_rule.derived=largest`` (the default before issue 21): the five largest boxes
+    anywhere in the frame; ``max_centre_offset=1`` is the same set."""
+    scene = load_scene(scene_dir)
+    names = [im.name for im in scene.images]
+    assert success_images(scene, frozenset({COKE}), rule) == [names[i] for i in (23, 22, 21, 20, 19)]
+    assert success_set(scene, frozenset({COKE}), SuccessRuleConfig(derived="largest")).source == "rule:largest,n=5,min_area=0"
+
+
+def test_the_rule_name_is_a_setting_with_a_clear_error():
+    from common.errors import ConfigError
+    from pipelines.episode.settings import episode_settings
+
+    assert episode_settings(["success_rule.derived=largest"]).success_rule.derived == "largest"
+    with pytest.raises((ConfigError, ValueError), match="largest"):
+        episode_settings(["success_rule.derived=biggest"])
 
 
 def test_rule_filters_on_centre_offset_and_area(scene_dir):
