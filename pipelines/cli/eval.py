@@ -23,7 +23,7 @@ SWEEP_METHODS = "pomp,partial-pomp"
 @click.option("--protocol", type=click.Choice(["avdb", "eat"]), required=True, help="avdb: every present instance in turn; eat: EAT's 5 targets and episode list.")
 @click.option("--methods", default=None, help=f"Comma-separated methods, registered names or outside policies pkg.module:factory "
               f"(docs/gymnasium.md). Default: {DEFAULT_METHODS} ({SWEEP_METHODS} with --sweep).")
-@click.option("--detector", default="gt", show_default=True, help="Detector spec (gt, noisy:miss=R,fp=Q,seed=S[,model=counts|per-box], file:PATH, torchscript:PATH).")
+@click.option("--detector", default="gt", show_default=True, help="Detector spec (gt, noisy:miss=R,fp=Q,seed=S[,model=counts|per-box], file:PATH[,model=M.json], torchscript:PATH[,model=M.json]; M.json: a detector model from pomp-data calibrate-detector).")
 @click.option("--sweep", default=None, metavar="KIND[,KIND]",
               help="Sweep the missing-detection (missing) or false-positive (false-positive) ratio over 0, 0.2, 0.4, 0.6, 0.8; "
               "--sweep missing,false-positive runs both in one report (the paper's Figure 4; ratio 0 is run once).")

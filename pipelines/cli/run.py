@@ -37,7 +37,7 @@ def default_start(bundle_dir: str, target: str, seed: int) -> str:
 @click.option("--target", required=True, help="AVD instance name, or an EAT equivalence-group name.")
 @click.option("--start", "start_image", help="Start image name. Default: a seeded AVDB initial position.")
 @click.option("--method", type=MethodChoice(), default="pomp", show_default=True, help="A registered method: random, partial-pomp, pomp, pomp-online, a plug-in's, or an outside policy pkg.module:factory.")
-@click.option("--detector", default="gt", show_default=True, help="gt | noisy:miss=R,fp=Q,seed=S[,model=counts|per-box] | file:PATH | torchscript:PATH")
+@click.option("--detector", default="gt", show_default=True, help="gt | noisy:miss=R,fp=Q,seed=S[,model=counts|per-box] | file:PATH[,model=M.json] | torchscript:PATH[,model=M.json] (M.json: a detector model from pomp-data calibrate-detector)")
 @click.option("--max-steps", type=click.IntRange(min=1, max=100_000), default=100, show_default=True, help="Move budget.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of every random draw (>= 0).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
