@@ -218,3 +218,36 @@ def test_bad_model_options_and_scenes_are_one_line_errors(small_scene, tmp_path)
     assert res.exit_code == 1 and res.output.startswith("Error:") and res.output.count("\n") == 1
     res = CliRunner().invoke(data_command, ["calibrate-detector", "gt", str(small_scene), "-o", str(tmp_path / "o.json"), "--json"])
     assert res.exit_code == 0 and json.loads(res.output)["miss_probability"] == 0.0
+
+
+def test_calibrating_on_the_tiny_apartment_agrees_with_the_declared_model(tiny_scene, tmp_path):
+    """On a synthetic apartment (three targets, several boxes a frame) the measured per-frame rates
+    of a per-box noisy detector hold its declared ones inside their 95 % intervals."""
+    spec = "noisy:miss=0.3,fp=0.2,seed=4,model=per-box"
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(data_command, ["calibrate-detector", spec, str(tiny_scene), "-o", str(out), "--per-target"])
+    assert res.exit_code == 0, res.output
+    measured = read_model_file(out)
+    declared = parse_detector(spec, load_scene(tiny_scene)).model
+    for est, p in ((measured.pooled.miss_estimate, declared.miss_probability), (measured.pooled.false_positive_estimate, declared.false_positive_probability)):
+        lo, hi = est.interval_95
+        assert lo <= p <= hi
+    assert measured.pooling == "per-target" and len(measured.per_target) == 3
+
+
+def test_declared_counts_rates_match_what_the_counts_detector_does_on_home_001_2():
+    """Real clutter (up to ten other boxes a frame): the hypergeometric expectation against the
+    frames of one seed's draw, pooled over the 20 present instances."""
+    from mapping.datasets import default_avd_root
+
+    root = default_avd_root()
+    if not (root / "Home_001_2").is_dir():
+        pytest.skip(f"real AVD metadata not found at {root} (set POMP_AVD_ROOT)")
+    scene = load_scene(root / "Home_001_2")
+    for spec in ("noisy:fp=0.8,seed=9", "noisy:miss=0.4,fp=0.4,seed=9"):
+        det = parse_detector(spec, scene)
+        miss = fp = RateEstimate(0, 0)
+        for _, ids in present_targets(scene):
+            m, f = measure(det, scene, ids)
+            miss, fp = miss + m, fp + f
+        assert abs(miss.rate - det.model.miss_probability) <= 0.03 and abs(fp.rate - det.model.false_positive_probability) <= 0.03
