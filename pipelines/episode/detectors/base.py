@@ -45,7 +45,10 @@ class Detection:
 
 
 class Detector(Protocol):
-    """What `parse_detector` returns."""
+    """What `parse_detector` returns. The built-in detectors also declare their per-frame error
+    rates (``model``, ``model_for``); read them through
+    `pipelines.episode.detectors.model.detector_model`, which gives a detector without them the
+    stated default."""
 
     spec: str
 
