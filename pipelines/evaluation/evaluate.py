@@ -17,6 +17,7 @@ from data_manifests import load_manifest
 from common.errors import PompError
 from mapping.memory import MemoryEstimate, check_within_budget, memory_budget_bytes
 from pipelines.avdb.metrics import CRITERIA
+from pipelines.avdb.success_set import rule_source
 from pipelines.episode.provenance import ContentProvenance
 from pipelines.episode.spec import EpisodeResult, EpisodeSpec
 from pipelines.evaluation.config import EvalConfig, Experiment
@@ -126,6 +127,10 @@ def report_context(infos: Sequence[SceneInfo], plan: Sequence[PlannedEpisode], p
     by_scene = {i.scene: i for i in infos}
     use_files = config.success_rule.use_benchmark_files
     sources = {i.scene: {**scene_sources(i, plan, use_files), "starts": starts_source(protocol, i, config.protocol)} for i in infos}
+    for i in infos:  # a derived success set names its rule (the default changed in issue 21)
+        if not sources[i.scene].get("success_set", "").startswith("AVDB/"):
+            why = " with success_rule.use_benchmark_files=false" if not use_files and i.destination_ids is not None else ""
+            sources[i.scene]["success_set"] = f"derived rule {rule_source(config.success_rule)}{why} (pipelines/avdb/success_set.py)"
     ids = {}
     for p in plan:
         info = by_scene[p.scene]
