@@ -22,7 +22,6 @@ module talks to Rerun, and `NullBuildLogger` stands in when logging is off.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
