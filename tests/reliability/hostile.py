@@ -27,6 +27,29 @@ def one_line_error(output: str, exit_code: int, code: int = 1) -> str:
     return lines[0]
 
 
+def exact_one_line_error(res) -> str:
+    """The one ``Error: ...`` line of a click result that failed with exit code 1, whose output is
+    that line and nothing else (no warning, no foreign library's line)."""
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert res.exit_code == 1 and len(lines) == 1 and lines[0].startswith("Error:") and "Traceback" not in res.output, res.output
+    return lines[0]
+
+
+def count_hashes(monkeypatch) -> list[str]:
+    """The names of the files `mapping.bundle.sha256_file` hashes from now on, in call order."""
+    from mapping import bundle as bundle_module
+
+    calls: list[str] = []
+    real = bundle_module.sha256_file
+
+    def counting(path):
+        calls.append(Path(path).name)
+        return real(path)
+
+    monkeypatch.setattr(bundle_module, "sha256_file", counting)
+    return calls
+
+
 def cli_error(command, args: list[str], code: int = 1) -> str:
     res = CliRunner().invoke(command, [str(a) for a in args])
     return one_line_error(res.output, res.exit_code, code)

@@ -16,18 +16,13 @@ from pipelines.cli.data import command as data_command
 from pipelines.cli.eval import command as eval_command
 from pipelines.cli.run import command as run_command
 from pipelines.mapbuild.orchestrator import build_map
+from tests.reliability.hostile import exact_one_line_error as _one_line_error
 
 
 def _eval(bundle: Path, out: Path, *extra: str):
     args = [str(bundle), "--protocol", "avdb", "--episodes", "2", "--workers", "1", "--methods", "random", "--no-progress",
             "--no-rrd", "-o", str(out), *extra]  # fmt: skip
     return CliRunner().invoke(eval_command, args)
-
-
-def _one_line_error(res) -> str:
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    assert res.exit_code == 1 and len(lines) == 1 and lines[0].startswith("Error:") and "Traceback" not in res.output, res.output
-    return lines[0]
 
 
 @pytest.fixture()

@@ -25,7 +25,6 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-import mapping.bundle as bundle_module
 from mapping.avd import load_scene
 from mapping.build_config import BuildConfig, load_build_config
 from mapping.bundle import StaleSceneWarning, load_bundle
@@ -34,15 +33,10 @@ from mapping.memory import BUDGET_ENV, machine_memory_bytes, memory_budget_bytes
 from pipelines.cli.build_map import command as build_command
 from pipelines.cli.make_scene import command as make_scene_command
 from pipelines.mapbuild.orchestrator import build_map
+from tests.reliability.hostile import exact_one_line_error as _one_line_error, count_hashes as _count_hashes
 
 ROOT = Path(__file__).resolve().parents[2]
 OUTPUTS = ("posegraph.npz", "cameras.npz", "grid.npz", "visibility.npz")
-
-
-def _one_line_error(res) -> str:
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    assert res.exit_code == 1 and len(lines) == 1 and lines[0].startswith("Error:") and "Traceback" not in res.output, res.output
-    return lines[0]
 
 
 def _build(*args: str):
@@ -82,18 +76,6 @@ def pg_bundle(scene, tmp_path) -> Path:
 
 
 # -- A. a bundle is checked against its scene ------------------------------------------------------
-
-
-def _count_hashes(monkeypatch) -> list[str]:
-    calls: list[str] = []
-    real = bundle_module.sha256_file
-
-    def counting(path):
-        calls.append(Path(path).name)
-        return real(path)
-
-    monkeypatch.setattr(bundle_module, "sha256_file", counting)
-    return calls
 
 
 def test_edited_scene_is_refused_touched_scene_loads(scene, pg_bundle, monkeypatch) -> None:

@@ -20,12 +20,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-import mapping.bundle as bundle_module
 from common.errors import BundleError, DataError
-from mapping.avd import load_scene
 from mapping.bundle import load_bundle
 from pipelines.cli.eval import command as eval_command
 from pipelines.mapbuild.orchestrator import build_map
+from tests.reliability.hostile import exact_one_line_error as _one_line_error, count_hashes as _count_hashes
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -40,12 +39,6 @@ def _eval(bundle: Path, out: Path, *extra: str):
     return CliRunner().invoke(eval_command, args)
 
 
-def _one_line_error(res) -> str:
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    assert res.exit_code == 1 and len(lines) == 1 and lines[0].startswith("Error:") and "Traceback" not in res.output, res.output
-    return lines[0]
-
-
 @pytest.fixture()
 def scene(tiny_scene, tmp_path) -> Path:
     out = tmp_path / "scene"
@@ -57,18 +50,6 @@ def scene(tiny_scene, tmp_path) -> Path:
 def bundle(scene, tmp_path) -> Path:
     build_map(scene, tmp_path / "bundle", source="posegraph", rrd=False)
     return tmp_path / "bundle"
-
-
-def _count_hashes(monkeypatch) -> list[str]:
-    calls: list[str] = []
-    real = bundle_module.sha256_file
-
-    def counting(path):
-        calls.append(Path(path).name)
-        return real(path)
-
-    monkeypatch.setattr(bundle_module, "sha256_file", counting)
-    return calls
 
 
 def _scale_depth(path: Path, factor: float) -> None:
