@@ -97,8 +97,27 @@ def draw_noisy_scene(scene: AvdScene, target_ids: frozenset[int], miss: float, f
     return NoisyScene(n, frozenset(own[int(i)] for i in drop), {k: tuple(v) for k, v in relabelled.items()})
 
 
+class DeclaredRates:
+    """The detector model a noisy detector declares from its own noise model (`noise_model`, its
+    ``miss`` and ``fp``): per box R and Q, per frame the formulas of
+    `pipelines.episode.detectors.rates`, each target's computed once (``_models``)."""
+
+    noise_model: str
+
+    @property
+    def model(self) -> DetectorModel:
+        """Its per-frame rates pooled over the scene's present targets."""
+        return self.model_for(None)
+
+    def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
+        """Its per-frame rates for a target (None: pooled), the expectation over the seed's draws."""
+        if target_ids not in self._models:
+            self._models[target_ids] = declared_model(self.scene, self.noise_model, self.miss, self.fp, target_ids)
+        return self._models[target_ids]
+
+
 @dataclass
-class NoisyDetector:
+class NoisyDetector(DeclaredRates):
     """Ground truth with exactly ``round(miss * N)`` misses and ``round(fp * N)`` relabelled false
     positives per target (``noisy:``, ``model=counts``, the paper's definition; see the module)."""
 
@@ -109,17 +128,7 @@ class NoisyDetector:
     spec: str = ""
     _drawn: dict[frozenset[int], NoisyScene] = field(default_factory=dict, repr=False)
     _models: dict[frozenset[int] | None, DetectorModel] = field(default_factory=dict, repr=False)
-
-    @property
-    def model(self) -> DetectorModel:
-        """Its per-frame rates pooled over the scene's present targets (`pipelines.episode.detectors.rates`)."""
-        return self.model_for(None)
-
-    def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
-        """Its per-frame rates for a target (None: pooled), the expectation over the seed's draw."""
-        if target_ids not in self._models:
-            self._models[target_ids] = declared_model(self.scene, "counts", self.miss, self.fp, target_ids)
-        return self._models[target_ids]
+    noise_model = "counts"
 
     def noisy_scene(self, target_ids: frozenset[int]) -> NoisyScene:
         """The target's corruption (drawn once, then kept)."""
@@ -146,7 +155,7 @@ class NoisyDetector:
 
 
 @dataclass
-class PerBoxNoisyDetector:
+class PerBoxNoisyDetector(DeclaredRates):
     """Ground truth with independent per-box misses and false positives (``noisy:``,
     ``model=per-box``; see the module)."""
 
@@ -156,17 +165,7 @@ class PerBoxNoisyDetector:
     seed: int
     spec: str = ""
     _models: dict[frozenset[int] | None, DetectorModel] = field(default_factory=dict, repr=False)
-
-    @property
-    def model(self) -> DetectorModel:
-        """Its per-frame rates pooled over the scene's present targets (`pipelines.episode.detectors.rates`)."""
-        return self.model_for(None)
-
-    def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
-        """Its per-frame rates for a target (None: pooled): per box R and Q, per frame the module's formulas."""
-        if target_ids not in self._models:
-            self._models[target_ids] = declared_model(self.scene, "per-box", self.miss, self.fp, target_ids)
-        return self._models[target_ids]
+    noise_model = "per-box"
 
     def frame_draws(self, image_name: str) -> np.ndarray:
         """float64 (n_boxes,) uniform draws of a frame: fixed for (seed, image name)."""
