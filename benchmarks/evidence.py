@@ -9,7 +9,7 @@ Protocol (the issue's): ``avdb`` over the present instances with a seeded sample
 ``success_rule.max_centre_offset=0.5`` (set explicitly, so the table keeps its protocol whatever
 the default), the paper's counts noise (``--sweep``: exactly round(r N) of a target's N boxes
 missed, or round(r N) other boxes relabelled as it). The *rule* is today's defaults plus the
-``--set`` options; the *paper rule* is the same with ``planner.verification.enabled=false`` (the
+``--set`` options; the *paper rule* is the same with ``evidence.enabled=false`` (the
 first detection ends the search). Two ``pomp-eval`` runs per scene set, the same arguments for
 every set but the bundles:
 
@@ -17,7 +17,7 @@ every set but the bundles:
               --sweep missing,false-positive --set sweep.ratios=[0,0.4,0.8] \\
               --set success_rule.max_centre_offset=0.5 [--set ...] --no-rrd -o WORK/SET/rule
     paper:  the same with --sweep missing --set sweep.ratios=[0,0.8] \\
-              --set planner.verification.enabled=false -o WORK/SET/paper
+              --set evidence.enabled=false -o WORK/SET/paper
 
 Columns (SR: success rate; APL: moves over successes; both per scene, then the unweighted mean
 over the set's scenes, as pomp-eval's "Avg." and the issue's table; the JSON line also has them
@@ -54,7 +54,7 @@ TUNING_SCENES = ("Home_001_2",)
 RULE_SWEEP = ("missing,false-positive", "[0,0.4,0.8]")
 PAPER_SWEEP = ("missing", "[0,0.8]")
 PROTOCOL_SETS = ("success_rule.max_centre_offset=0.5",)
-PAPER_SETS = ("planner.verification.enabled=false",)
+PAPER_SETS = ("evidence.enabled=false",)
 
 
 class MissingData(Exception):
@@ -178,7 +178,7 @@ def _change(a: float | None, b: float | None) -> str:
 def markdown(rows: list[dict], rule: list[str]) -> str:
     head = ("| scenes | clean SR | SR at 40 % FP | SR at 80 % FP | misses 80 %: SR / APL, rule vs paper rule | "
             "clean SR / APL, rule vs paper rule |\n|---|---|---|---|---|---|")  # fmt: skip
-    lines = [f"Rule: {'defaults' if not rule else ' '.join('--set ' + s for s in rule)}; paper rule: planner.verification.enabled=false.", "", head]
+    lines = [f"Rule: {'defaults' if not rule else ' '.join('--set ' + s for s in rule)}; paper rule: evidence.enabled=false.", "", head]
     for r in rows:
         c, f4, f8, m, pc, pm = (r[k] for k in ("clean", "fp40", "fp80", "miss80", "paper_clean", "paper_miss80"))
         lines.append(

@@ -147,146 +147,6 @@ class BeliefConfig:
 
 
 @dataclass(frozen=True)
-class VerificationConfig:
-    """When a detection ends the search: the rule that survives false positives (``verification.*``).
-
-    With `enabled`, a detection is evidence, not a commitment. Each localised detection backs the
-    target hypothesis it agrees with (`planning.hypotheses`) or opens one. A hypothesis'
-    *support* is the number of distinct poses whose detections agree with it, its *unseen* count
-    the distinct poses that should have shown it (the visibility cache sees its cell, it projects
-    inside the middle of the image, in range) but did not. It is *live* while ``unseen <
-    unseen_per_view * support`` (`lone_unseen_per_view` while it is the only hypothesis,
-    `triangulated_unseen_per_view` once its support spans two positions), and *confirmed* when
-    live with ``support >= confirm_views``. The agent docks toward the best live hypothesis
-    (confirmed first, then most support, then most recently seen) and replans as its estimate
-    improves; if it stops being live, the search resumes (docking toward the only hypothesis goes
-    on to its destination: `lone_docks_to_destination`). At the destination the agent stops if the
-    hypothesis is confirmed and in view (or `stop_views`, `lone_stop_positions`); otherwise the
-    hypothesis waits for one more agreeing view before docking may head for it again, and if the
-    frame did not show it, its detections are retracted from the planner's belief and its cells
-    lowered by `lower_factor`; the search resumes within the move budget. Near the end of the
-    budget, a last guess: see `last_guess_margin_moves`.
-    """
-
-    enabled: bool = True
-    """False: the POMP paper's rule, the first localised detection ends the search and docking
-    stops at its destination whatever it sees there."""
-    agree_radius_m: float = 1.0
-    """A detection localised from depth agrees with a hypothesis when its point lies within this
-    x-y distance of the hypothesis' estimate, metres."""
-    bearing_agree_radius_m: float = 0.5
-    """A detection without depth agrees when its bearing-and-size point, or its bearing ray, passes
-    within this x-y distance of the hypothesis' estimate, metres (tighter: a ray reaches far)."""
-    confirm_views: int = 2
-    """Distinct poses whose detections must agree before a hypothesis is confirmed, count."""
-    unseen_per_view: float = 2.0
-    """A hypothesis stays live while its unseen count is below this many times its support, unitless."""
-    lone_unseen_per_view: float = 4.0
-    """The same while it is the episode's only hypothesis (nothing else to pursue; no false
-    positive seen yet), unitless."""
-    triangulated_unseen_per_view: float = 8.0
-    """The same (when larger than the two above) once its support spans two positions (AVD's 12
-    headings of one spot are one position, `mapping.posegraph.PoseGraph.position_id`), unitless. A
-    silent view is then weak evidence: false detections agreeing from two places are a rarer
-    coincidence than missed detections of a real target, while a hypothesis that rests on one
-    place stays easy to drop (on Home_001_2's metadata at 80 % misses the only hypothesis, seen
-    from two places, was dropped a move or two short of its destination)."""
-    stop_views: int = 3
-    """A confirmed hypothesis with this many views stops the agent at its destination even when
-    that frame does not show it (a miss is then likelier than a coincidence), count."""
-    lone_stop_positions: int | None = 2
-    """The same for a confirmed hypothesis whose support spans this many positions while it is the
-    episode's only one and no frame can contradict it (not checkable, see
-    `other_objects_contradict`, whose silent-destination rule serves the checkable ones), unless
-    the destination frame shows another object whose box spans the hypothesis' image column (the
-    detector's `detect_others`): no false detection seen in the episode, and agreeing views from
-    different places, make a silent destination frame a likelier miss than a coincidence; but a
-    false detection is another object taken for the target, and that object then stands where
-    the hypothesis lies. Count; None: never, only `stop_views`. On Home_001_2's metadata (avdb,
-    580 episodes per ratio) APL at 80 % misses 37.2 -> 34.2 moves (the paper's rule: 31.2), at
-    60 % 25.7 -> 25.2; without the other-object test, 32.6 at 80 % but SR at 40 % false
-    positives under EAT 0.84 -> 0.81 (0.89x the noise-free 0.91, below the 0.9x goal), with it
-    0.84 (0.92x)."""
-    lone_docks_to_destination: bool = True
-    """Docking toward the episode's only hypothesis, one no frame can contradict, goes on to its
-    destination when silent views on the way stop it being live, and the destination decides
-    (stop, a second look, or hold and lower): there is nothing else to pursue, and the frames of
-    the approach are the likeliest to add views. False: docking turns back as soon as it is not live."""
-    destination_tries: int = 2
-    """Destinations tried for a hypothesis (each a different pose) before it waits for a new view, count."""
-    look_again_max_moves: int | None = 4
-    """A further destination is tried only if it is at most this many moves away (a second look
-    from across the room costs more than it tells: the search resumes instead), moves; None: any."""
-    view_margin: float = 0.15
-    """A point counts as in view only when it projects at least this fraction of the image width
-    inside either edge, fraction of the width in [0, 0.5)."""
-    lower_factor: float = 0.1
-    """A hypothesis not in view at its destination has the belief at its candidate cells (within
-    `agree_radius_m` of its estimate) multiplied by this, unitless in (0, 1]."""
-    last_guess_margin_moves: int | None = 2
-    """When the moves left are no more than the docking path to the best-supported hypothesis
-    (live or not) plus this many, the agent docks there and stops whatever it sees: a guess beats
-    running out of moves, moves; None: never (the search may end at the budget)."""
-    last_guess_any_destination: bool = True
-    """The last guess at a hypothesis no frame can contradict (not checkable) may dock to a
-    destination already tried for it: it stops whatever is in view, the destinations tried first
-    are the best for the estimate, and where detections are missed their silent frames say little
-    (on Home_001_2's metadata at 80 % misses, guesses sent elsewhere failed the success rule);
-    False, or a checkable hypothesis (its silent destinations already stop the agent, see
-    `other_objects_contradict`): only to untried ones."""
-    guess_unexplored_fraction: float | None = 0.05
-    """The last guess comes early once the search has nothing left to pursue: no hypothesis is
-    eligible and the frames so far have seen all candidate cells but this fraction of them (the
-    cells near the best-supported hypothesis not counted; `mapping.visibility`'s "seen"). A target
-    seen rarely (many missed detections) is then the best remaining explanation, and searching on
-    only lengthens the path; fraction of the candidate cells in [0, 1); None: only near the end."""
-    other_objects_contradict: bool = True
-    """A frame that should show a hypothesis and instead shows another object there (a box of
-    another instance that covers the hypothesis' projection and localises within the agree radius;
-    the detector's `detect_others`) *contradicts* it: a false positive is another object taken for
-    the target, and other views of that object name it. A contradicted hypothesis is live only
-    while its support exceeds its contradicting views; and a hypothesis never contradicted whose
-    destination and nearby second look (`destination_tries`, `look_again_max_moves`) are both silent
-    there (no box of the target, none of another object) stops the agent at the second, as the
-    paper's rule stops at the first: with nothing else at that place, a missed detection is the
-    likelier explanation. Only where both are localised from depth (a bearing-only point is a
-    guess: on Home_001_2's metadata, neighbours on a shelf contradicted true hypotheses and SR at
-    40 % false positives fell from 0.45 to 0.41); elsewhere the `unseen_per_view` rule. False:
-    contradictions are not looked for (detectors without `detect_others` give none either)."""
-    fuse_depth: bool = True
-    """A hypothesis' estimate fuses its depth readings (range-weighted, a gross miss gated out:
-    `docking.localiser.TargetLocaliser`'s ``fuse_depth``), and docking re-picks its destination at
-    every reading, keeping the plan's unless the pick qualifies better or is much closer
-    (`docking.docker.Docker.on_detection`). One far reading's height is 3-5 cm off (pose tilt,
-    Kinect noise), which moves a floor object's closest in-view pose by a position; its x-y 0.1 m
-    off is a heading step near the target. On the synthetic presets (every AVDB start, ideal /
-    Kinect-like sensors) POMP's SR goes from 1.00 / 0.93 (easy), 0.93 / 0.94 (medium), 0.95 / 0.97
-    (hard) to 1.00 / 0.98, 0.91 / 0.94, 1.00 / 1.00. False: each hypothesis keeps its latest
-    reading, re-planned when it moved `docking.replan_min_shift_m`."""
-
-    def __post_init__(self) -> None:
-        for name in ("agree_radius_m", "bearing_agree_radius_m", "unseen_per_view", "lone_unseen_per_view", "triangulated_unseen_per_view"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v}")
-        for name in ("confirm_views", "stop_views", "destination_tries"):
-            if not 1 <= getattr(self, name) <= 100:
-                raise ValueError(f"{name} must be in [1, 100], got {getattr(self, name)}")
-        if self.lone_stop_positions is not None and not 1 <= self.lone_stop_positions <= 100:
-            raise ValueError(f"lone_stop_positions must be in [1, 100] or None, got {self.lone_stop_positions}")
-        if self.look_again_max_moves is not None and not 1 <= self.look_again_max_moves <= 10_000:
-            raise ValueError(f"look_again_max_moves must be in [1, 10000] or None, got {self.look_again_max_moves}")
-        if self.guess_unexplored_fraction is not None and not 0 <= self.guess_unexplored_fraction < 1:
-            raise ValueError(f"guess_unexplored_fraction must be in [0, 1) or None, got {self.guess_unexplored_fraction}")
-        if not 0 <= self.view_margin < 0.5:
-            raise ValueError(f"view_margin must be in [0, 0.5), got {self.view_margin}")
-        if not 0 < self.lower_factor <= 1:
-            raise ValueError(f"lower_factor must be in (0, 1], got {self.lower_factor}")
-        if self.last_guess_margin_moves is not None and not 0 <= self.last_guess_margin_moves <= 1000:
-            raise ValueError(f"last_guess_margin_moves must be in [0, 1000] or None, got {self.last_guess_margin_moves}")
-
-
-@dataclass(frozen=True)
 class PlannerConfig:
     """The active-search planner (POMP paper section 3.1)."""
 
@@ -302,9 +162,8 @@ class PlannerConfig:
     rewards: RewardConfig = field(default_factory=RewardConfig)
     """Rewards of the POMDP."""
     detector: DetectorModelConfig = field(default_factory=DetectorModelConfig)
-    """Detector model of the belief update and the simulations."""
-    verification: VerificationConfig = field(default_factory=VerificationConfig)
-    """When a detection ends the search (read by the episode's policy, not by POMCP)."""
+    """Detector model of the belief update and the simulations; with ``evidence.enabled`` (the
+    default) an episode replaces it by its detector's own model (`pipelines.evidence`)."""
 
     def __post_init__(self) -> None:
         if not self.actions:

@@ -38,7 +38,7 @@ SWEEP_METHODS = "pomp,partial-pomp"
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the episode sample and of every episode (>= 0).")
 @click.option("--config", "config_file", type=click.Path(path_type=Path), default=None, help="TOML file of settings (tables [planner], [docking], [success_rule], [protocol], [sweep], [executor]).")
 @click.option("--set", "overrides", multiple=True, metavar="GROUP.KEY=VALUE",
-              help="Setting override (repeatable), e.g. planner.verification.enabled=false, protocol.eat_max_steps=100, "
+              help="Setting override (repeatable), e.g. evidence.enabled=false, protocol.eat_max_steps=100, "
               "sweep.ratios=[0,0.4,0.8]; --show-config lists them all.")
 @click.option("--no-rrd", is_flag=True, help="Do not write eval.rrd (and remove an earlier one, which would show other results).")
 @click.option("--restart", is_flag=True, help="Discard what REPORT_DIR holds (another experiment's results) and start over.")

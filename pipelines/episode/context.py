@@ -4,7 +4,7 @@ an evaluation worker runs share one read of each bundle, scene and detector."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -17,9 +17,10 @@ from mapping.bundle import MapBundle, load_bundle
 from common.errors import DataError
 from mapping.posegraph import POMP_ACTIONS
 from pipelines.avdb.success_set import ShortestPaths, SuccessRuleConfig, shortest_paths, success_images
-from pipelines.episode.detectors import Detector, parse_detector
+from pipelines.episode.detectors import Detector, detector_model, parse_detector, planner_detector_config
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.episode.targets import resolve_target
+from pipelines.evidence.config import EvidenceConfig
 from planning.config import PlannerConfig
 
 
@@ -63,6 +64,14 @@ def bundle_and_scene(bundle_dir: str | Path) -> tuple[MapBundle, AvdScene]:
     return bundle, cached_scene(str(Path(bundle.scene_dir).resolve()))
 
 
+def _planner_model(model):
+    """The planner's form of a detector model; one whose miss and false-positive rates sum to 1 or
+    more (a sweep's 100 % misses: its detections carry no information) has its miss rate held just
+    below, so the planner still runs and learns almost nothing from a frame."""
+    m, f = model.miss_probability, min(model.false_positive_probability, 0.9)
+    return planner_detector_config(replace(model, miss_probability=min(m, 0.999 - f), false_positive_probability=f))
+
+
 @dataclass(frozen=True)
 class EpisodeContext:
     """The resolved inputs of one episode.
@@ -76,7 +85,10 @@ class EpisodeContext:
         success_images: image names of the success set; `success_poses` their pose indices.
         shortest_paths: moves from the start to the nearest and to the closest success-set image,
             and where they came from (`pipelines.avdb.success_set.shortest_paths`).
-        planner: the resolved planner config; `docking` the docking destination config.
+        planner: the resolved planner config; with ``evidence.enabled`` its detector model is the
+            episode detector's own (`pipelines.episode.detectors.detector_model`), so the belief
+            update, the simulations and the hypotheses share one model.
+        docking: the docking destination config; `evidence` the false-positive handling's.
         moves: the move graph of the planner's actions (``moves.transitions``: the pose each action
             reaches from each pose).
     """
@@ -92,6 +104,7 @@ class EpisodeContext:
     shortest_paths: ShortestPaths
     planner: PlannerConfig
     docking: DestinationConfig
+    evidence: EvidenceConfig
     moves: MoveGraph
 
     @classmethod
@@ -103,6 +116,9 @@ class EpisodeContext:
         start = graph.index_of(spec.start_image)
         success = cached_success_images(scene_dir, target_ids, spec.settings.success_rule)
         planner = spec.settings.planner
+        detector = cached_detector(spec.detector, scene_dir)
+        if spec.settings.evidence.enabled:
+            planner = replace(planner, detector=_planner_model(detector_model(detector, target_ids)))
         moves = MoveGraph(graph, tuple(planner.actions))
         # The benchmark's shortest paths use its own move set, whatever moves the planner may make.
         benchmark_moves = moves if moves.actions == POMP_ACTIONS else MoveGraph(graph, POMP_ACTIONS)
@@ -111,13 +127,14 @@ class EpisodeContext:
             bundle=bundle,
             scene=scene,
             target_ids=target_ids,
-            detector=cached_detector(spec.detector, scene_dir),
+            detector=detector,
             start=start,
             success_images=success,
             success_poses=frozenset(graph.index_of(n) for n in success),
             shortest_paths=shortest_paths(scene, graph, target_ids, spec.start_image, success, benchmark_moves),
             planner=planner,
             docking=spec.settings.docking,
+            evidence=spec.settings.evidence,
             moves=moves,
         )
 

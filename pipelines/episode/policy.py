@@ -69,7 +69,7 @@ class Policy(Protocol):
         """Entropy of the belief, nats; None for a policy without a belief."""
 
     def evidence(self) -> dict | None:
-        """The false-positive handling's state after this step's frame (see `VerifiedSearchThenDock`), or None."""
+        """The false-positive handling's state after this step's frame (see `pipelines.evidence.policy.EvidenceSearchThenDock`), or None."""
 
     @property
     def docker(self) -> "Docker | None": ...

@@ -35,7 +35,7 @@ class StepRecord:
             frame after its move integrated; ``pomp-online``), None for the methods given the map.
         evidence: the false-positive handling's state after this frame
             (``{"event", "committed", "n_hypotheses"}``, see
-            `pipelines.methods.verified.VerifiedSearchThenDock`), None under the paper's rule.
+            `pipelines.evidence.policy.EvidenceSearchThenDock`), None under the paper's rule.
     """
 
     step: int

@@ -11,6 +11,10 @@ from common.config import canonical_json
 from pipelines.avdb.metrics import EpisodeMetrics
 from pipelines.episode.settings import EpisodeSettings
 
+#: The evidence rule's version in the keys of the episodes that use it (`EpisodeSpec.key_fields`):
+#: episodes run under the counting rule before it are not the same experiment, and are run again.
+EVIDENCE_RULE = "log-odds-1"
+
 
 
 @dataclass(frozen=True)
@@ -53,7 +57,7 @@ class EpisodeSpec:
         episodes carried when they held override strings (``planner_overrides``, the success
         rule's as ``destination_overrides``, docking's only when there are any), so report
         folders written then still resume where their overrides were written canonically
-        (``verification.enabled=false``)."""
+        (``verification.enabled=false``; the evidence rule's settings are keyed as ``evidence_rule``)."""
         fields = asdict(self)
         del fields["settings"]
         fields["planner_overrides"] = list(self.settings.changed("planner"))
@@ -61,6 +65,10 @@ class EpisodeSpec:
         docking = self.settings.changed("docking")
         if docking:
             fields["docking_overrides"] = list(docking)
+        from pipelines.episode.registry import method
+
+        if self.settings.evidence.enabled and "evidence" in method(self.method).settings:
+            fields["evidence_rule"] = [EVIDENCE_RULE, *self.settings.changed("evidence")]
         return fields
 
     def key(self) -> str:

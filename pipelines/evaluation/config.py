@@ -12,7 +12,8 @@ from typing import Any
 from common.config import canonical_json, from_data, override_list, read_toml, translate_overrides
 from docking.destination import DestinationConfig
 from pipelines.avdb.success_set import SuccessRuleConfig
-from pipelines.episode.settings import EpisodeSettings
+from pipelines.episode.settings import KEPT_VERIFICATION_KEYS, EpisodeSettings, moved_verification_keys
+from pipelines.evidence.config import EvidenceConfig
 from pipelines.evaluation.protocols import ProtocolConfig
 from planning.config import PlannerConfig
 
@@ -48,12 +49,14 @@ class ExecutorConfig:
 class EvalConfig:
     """The settings of `pomp-eval` beyond its options, one tree (``--config FILE``, ``--set GROUP.KEY=VALUE``):
     the episodes' settings (`pipelines.episode.settings.EpisodeSettings`: ``planner``, ``docking``,
-    ``success_rule``), the protocols', the sweep's and the executor's."""
+    ``evidence``, ``success_rule``), the protocols', the sweep's and the executor's."""
 
     planner: PlannerConfig = field(default_factory=PlannerConfig)
-    """The POMCP planner and the false-positive handling, for every episode."""
+    """The POMCP planner, for every episode."""
     docking: DestinationConfig = field(default_factory=DestinationConfig)
     """Docking's destination choice and re-planning, for every episode."""
+    evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
+    """The false-positive handling, for every episode."""
     success_rule: SuccessRuleConfig = field(default_factory=SuccessRuleConfig)
     """How the success set is found (AVDB/ files, else the derived rule)."""
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
@@ -66,11 +69,11 @@ class EvalConfig:
     @property
     def episode(self) -> EpisodeSettings:
         """The settings every episode carries."""
-        return EpisodeSettings(self.planner, self.docking, self.success_rule)
+        return EpisodeSettings(self.planner, self.docking, self.evidence, self.success_rule)
 
 
 #: The groups of `EvalConfig`.
-EVAL_GROUPS = ("planner", "docking", "success_rule", "protocol", "sweep", "executor")
+EVAL_GROUPS = ("planner", "docking", "evidence", "success_rule", "protocol", "sweep", "executor")
 #: Old top-level keys of `EvalConfig` (before the one tree) → the group their strings go to.
 LEGACY_LISTS = {"planner_overrides": "planner", "docking_overrides": "docking", "success_rule_overrides": "success_rule"}
 LEGACY_KEYS = {"sweep_ratios": "sweep.ratios", "chunk_size": "executor.chunk_size"}
@@ -110,13 +113,18 @@ def parse_eval_config(file: str | Path | None = None, overrides: Sequence[str] =
     data = read_toml(file) if file is not None else {}
     data, file_texts, notices = _legacy_file(data)
     texts, more = translate_overrides(list(overrides), EVAL_GROUPS, eval_legacy)
-    return from_data(EvalConfig, data, file_texts + texts), notices + more
+    texts, moved = moved_verification_keys(file_texts + texts)
+    return from_data(EvalConfig, data, texts), notices + more + moved
 
 
 def upgrade_recorded_config(config: dict[str, Any]) -> dict[str, Any]:
     """A ``config.json`` ``config`` block as this version writes it: one written before the one
     tree (override strings, ``sweep_ratios``, ``chunk_size``) is resolved into the tree, so its
     report folder is the same experiment and resumes."""
+    verification = config.get("planner", {}).get("verification") if isinstance(config.get("planner"), dict) else None
+    if isinstance(verification, dict):  # before the evidence rule: its kept keys move, the rest was derived since
+        config = {**config, "planner": {k: v for k, v in config["planner"].items() if k != "verification"}}
+        config["evidence"] = {**{k: verification[k] for k in KEPT_VERIFICATION_KEYS if k in verification}, **config.get("evidence", {})}
     if not any(k in config for k in (*LEGACY_LISTS, *LEGACY_KEYS)):
         return config
     data, texts, _ = _legacy_file(config)

@@ -13,4 +13,4 @@ def make_policy(ctx: EpisodeContext) -> SearchThenDock:
     return search_then_dock(ctx, replan=False)
 
 
-register(Method("partial-pomp", "Partial-POMP", (255, 127, 14), settings=("planner", "docking"), make_policy=make_policy, order=1))
+register(Method("partial-pomp", "Partial-POMP", (255, 127, 14), settings=("planner", "docking", "evidence"), make_policy=make_policy, order=1))

@@ -1,7 +1,7 @@
 """POMCP search, then docking: the policy of ``pomp`` (with replanning) and ``partial-pomp``
-(without), under the paper's rule (the first detection ends the search; ``verification.enabled``
-false). With ``verification.enabled`` (the default) both methods use its subclass
-`pipelines.methods.verified.VerifiedSearchThenDock`, which survives false positives (the choice:
+(without), under the paper's rule (the first detection ends the search; ``evidence.enabled``
+false). With ``evidence.enabled`` (the default) both methods use its subclass
+`pipelines.evidence.policy.EvidenceSearchThenDock`, which survives false positives (the choice:
 `pipelines.methods.pomp.search_then_dock`).
 
 POMCP explores until a detection localises the target; docking (`docking.docker.Docker`) then

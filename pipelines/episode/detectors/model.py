@@ -100,7 +100,7 @@ class DetectorModel:
     contradiction_likelihood: float | None = None
     """P(a frame that has the target's place in view shows another object's box over it instead |
     the target is there), probability; the likelihood, under a true hypothesis, of the frame that
-    ``planner.verification.other_objects_contradict`` counts against it (under a false one, the
+    `pipelines.evidence.model` counts against it (under a false one, the
     other object is what stands there, so it is near 1). None: not modelled. No rule reads it
     yet; only detectors that report other objects (``detect_others``: ``gt``, ``noisy:``) can
     produce such frames at all."""
