@@ -98,42 +98,6 @@ class CategoricalBelief:
         self._scale[1](*args)
         return out
 
-    def retract(self, poses: "set[int] | frozenset[int]") -> None:
-        """Take back the detections (observation 1) made at `poses`: the posterior becomes the
-        prior conditioned on the rest of the history (the false-positive handling's "it was not
-        the target"; with the recovery rates if the rest contradicts the detector model)."""
-        kept = [(p, o) for p, o in self.history if not (o == 1 and p in poses)]
-        if len(kept) == len(self.history):
-            return
-        self.history = kept
-        b = self._replay(self.miss, self.false_positive)
-        if b is None:
-            b = self._recompute(max(self.miss, self.recovery_error), max(self.false_positive, self.recovery_error))
-        self.probs = b
-
-    def _replay(self, miss: float, false_positive: float) -> np.ndarray | None:
-        """The prior conditioned on the history under the given rates, or None if it contradicts them."""
-        b = self.prior.copy()
-        for pose, obs in self.history:
-            b *= self.likelihood(pose, obs, miss, false_positive)
-            total = b.sum()
-            if total <= 1e-300:
-                return None
-            b /= total
-        return b
-
-    def lower(self, columns: np.ndarray, factor: float) -> None:
-        """Multiply the prior and the posterior at `columns` by `factor` (0 < factor <= 1), renormalised:
-        a dropped target hypothesis stays less likely through later recomputations."""
-        cols = np.asarray(columns, dtype=np.int64)
-        if cols.size == 0 or self.prior[cols].sum() >= self.prior.sum():  # never lower the whole support
-            return
-        self.prior[cols] *= factor
-        self.prior /= self.prior.sum()
-        b = self.probs.copy()
-        b[cols] *= factor
-        self.probs = b / b.sum() if b.sum() > 1e-300 else self.prior.copy()
-
     def _recompute(self, miss: float, false_positive: float) -> np.ndarray:
         log_b = np.log(np.maximum(self.prior, 1e-300))
         for pose, obs in self.history:

@@ -195,11 +195,14 @@ class ActiveSearchPlanner:
         )
         return result.action, stats
 
-    def update(self, action_index: int, next_pose: int, observation: int) -> UpdateStats:
+    def update(self, action_index: int, next_pose: int, observation: int, condition: bool = True) -> UpdateStats:
         """The real step: `action_index` was executed, the agent is at `next_pose`, the detector said `observation`.
 
         `next_pose` is normally ``transitions[pose, action]``; if the runner reports another pose
         the planner follows it (and drops the search tree, whose histories assumed the model's).
+        `condition` False moves the agent and the tree without conditioning the belief: a frame seen
+        before adds nothing (AVD's frames are fixed; under a detector model with error rates, the
+        same frame counted twice would be two independent draws).
         """
         t0 = time.perf_counter()
         if not 0 <= action_index < len(self.config.actions):
@@ -215,6 +218,8 @@ class ActiveSearchPlanner:
         self._pose = int(next_pose)
         self.model.visit(self._pose)
         self.n_steps += 1
+        if not condition:
+            return UpdateStats(time.perf_counter() - t0, False, self.k, 0, self.belief_entropy())
         return self._condition(observation, t0)
 
     def observe(self, observation: int) -> UpdateStats:
@@ -224,19 +229,6 @@ class ActiveSearchPlanner:
         self.engine.reset()
         self._reused = False
         return self._condition(observation, t0)
-
-    def retract(self, poses: "set[int] | frozenset[int]", lower_columns: np.ndarray | None = None, factor: float = 1.0) -> None:
-        """A target hypothesis turned out false: take back the detections made at `poses`
-        (`CategoricalBelief.retract`) and multiply the belief at `lower_columns` by `factor`
-        (`CategoricalBelief.lower`); the particles are drawn afresh from the exact posterior and
-        the search tree is dropped (its histories assumed the old belief)."""
-        self.exact.retract(set(int(p) for p in poses))
-        if lower_columns is not None and factor < 1.0:
-            self.exact.lower(lower_columns, factor)
-        if self.particles is not None:
-            self.particles = sample_categorical(self.exact.probs, self.config.belief.n_particles, self._rng_belief)
-        self.engine.reset()
-        self._reused = False
 
     def _condition(self, observation: int, t0: float) -> UpdateStats:
         recovered = self.exact.update(self._pose, observation)

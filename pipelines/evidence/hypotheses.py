@@ -7,7 +7,7 @@ stands at hypothesis h" for each h, and "it stands elsewhere":
 
     P(h | views) ∝ π_h Λ_h,    P(elsewhere | views) ∝ E,
 
-- π_h = the share of the map's candidate cells within h's radius (the planner's uniform prior);
+- π_h = the share of the map's candidate cells within the agree radius of h (the planner's uniform prior);
 - Λ_h = exp(Σ over positions of the log-likelihood ratio of their outcome) (`EvidenceModel`);
 - E = Σ over the candidate cells outside every hypothesis of m_e^k / N, k the positions whose frames
   viewed the cell without a detection localised there (a silent view of a place weighs m_e, the
@@ -109,13 +109,11 @@ class Hypotheses:
         self.seen = np.zeros(self._cell_xy.shape[0], dtype=bool)  # candidate cells some frame has viewed
 
     # -- the belief -------------------------------------------------------------------------------
-    def radius_of(self, h: Hypothesis) -> float:
-        """h's extent, metres: the agree radius of its kind of estimate."""
-        return self.config.bearing_agree_radius_m if h.bearing_only else self.config.agree_radius_m
-
     def disc(self, h: Hypothesis) -> np.ndarray:
-        """bool (N,) the candidate cells within h's radius of its estimate."""
-        return np.hypot(*(self._cell_xy - h.xyz_m[None, :2]).T) <= self.radius_of(h)
+        """bool (N,) the candidate cells within `EvidenceConfig.agree_radius_m` of h's estimate: the
+        place h stands for, whatever its kind of estimate (the tighter bearing radius is an
+        association gate against far-reaching rays, not a smaller place)."""
+        return np.hypot(*(self._cell_xy - h.xyz_m[None, :2]).T) <= self.config.agree_radius_m
 
     def log_evidence(self, h: Hypothesis) -> float:
         """log Λ_h, nats: the sum over its positions of their outcome's log-likelihood ratio."""
@@ -164,7 +162,7 @@ class Hypotheses:
         self.seen[cells] = True
         keep = np.ones(cells.shape[0], dtype=bool)
         for h in backed:
-            keep &= np.hypot(*(self._cell_xy[cells] - h.xyz_m[None, :2]).T) > self.radius_of(h)
+            keep &= np.hypot(*(self._cell_xy[cells] - h.xyz_m[None, :2]).T) > self.config.agree_radius_m
         self._silent_at[int(self.position_of[pose]), cells[keep]] = True
 
     def summary(self, h: Hypothesis, posterior: float) -> dict:

@@ -6,7 +6,10 @@ takes a detection as evidence for a target hypothesis (`pipelines.evidence.hypot
 every position's view of each hypothesis under the detector's model (`pipelines.evidence.model`),
 and commits, stops, gives up or guesses by value (`pipelines.evidence.value`). The planner's belief
 is conditioned on every frame through the same detector model, docking included, so the search
-resumes where it should.
+resumes where it should. The planner plans for the case that the target stands outside every
+hypothesis (what resuming the search is worth, `pipelines.evidence.value`): a frame's detections
+are the hypotheses' evidence, so the planner is told a detection only where one could not be
+localised, and is conditioned on each frame once.
 """
 
 from __future__ import annotations
@@ -57,14 +60,20 @@ class EvidenceSearchThenDock(SearchThenDock):
         self._max_range_m = float(b.visibility_range_m[1])
         # the detector's report of a frame's other objects, where it has one
         self._detect_others = getattr(ctx.detector, "detect_others", None)
+        self._move: int | None = None  # the move that led to the frame perceive is given next
+        self._visited: set[int] = set()
 
     # -- what a frame says --------------------------------------------------------------------------
     def perceive(self, step: int, pose: int, image: str, detections: list[Detection]) -> np.ndarray | None:
         self._event, self._step = None, step
-        if step == 0:
-            self.planner.observe(int(bool(detections)))
         T = self.ctx.camera_pose(image)
         backed, opened = self._assign(step, pose, image, T, detections)
+        unexplained = int(len(self._probes) < len(detections))  # a detection no hypothesis holds
+        if self._move is None:
+            self.planner.observe(unexplained)
+        else:
+            self.planner.update(self._move, pose, unexplained, condition=pose not in self._visited)
+        self._visited.add(pose)
         self._agreeing = {h.id for h in backed}
         for h in opened:  # what the frames before this one said of the new place
             for past_pose, past_image, past_T in self._history:
@@ -85,6 +94,7 @@ class EvidenceSearchThenDock(SearchThenDock):
             if probe is not None:
                 probes.append(probe)
                 boxes.append(det.box)
+        self._probes = probes
         backed, opened = self.hypotheses.assign(probes, self._max_range_m)
         self._moved, self._refined = set(), set()
         for h, box in zip(backed, boxes):
@@ -233,7 +243,7 @@ class EvidenceSearchThenDock(SearchThenDock):
         return False
 
     def after_move(self, action: int, next_pose: int, next_observation: Callable[[], int]) -> None:
-        self.planner.update(action, next_pose, next_observation())
+        self._move = action  # the planner is told at the next frame, once its detections are localised (`perceive`)
 
     def evidence(self) -> dict:
         h = self._committed

@@ -1,7 +1,9 @@
 """False positives: a planted false detection on the tiny synthetic scene. Under the POMP paper's
-rule (``verification.enabled=false``) the first detection ends the search, so the agent docks at
-the planted box and stops there; with the false-positive handling (the default) the detection is
-only evidence, the agent verifies it, finds the target is not there, and resumes the search."""
+rule (``evidence.enabled=false``) the first detection ends the search, so the agent docks at
+the planted box and stops there; with the evidence rule (the default) and a detector model that
+admits false positives, the detection is only evidence: the agent finds the target is not there,
+and resumes the search. With the uncalibrated default (0 / 0: the detector taken at its word) the
+rule is the paper's."""
 
 from __future__ import annotations
 
@@ -10,12 +12,14 @@ import json
 import pytest
 
 from mapping.avd import load_scene
+from pipelines.episode.detectors.model import DetectorModel
+from pipelines.episode.detectors.model_file import write_model_file
 from pipelines.episode.runner import play_episode
+from pipelines.episode.settings import episode_settings
 from pipelines.episode.spec import EpisodeSpec
-from tests.pipelines.scenes import planner_settings
 
 TARGET = "tapatio_hot_sauce"
-PAPER = ("verification.enabled=false",)
+PAPER = ("evidence.enabled=false",)
 
 
 @pytest.fixture(scope="module")
@@ -31,14 +35,18 @@ def planted(tiny_scene, tmp_path_factory):
     _, start = max(candidates)
     other = max((b for b in scene.image(start).boxes if b.instance_id not in (0, target_id)), key=lambda b: b.area_px)
     truth[start] = [[other.xmin, other.ymin, other.xmax, other.ymax, target_id, 1.0]]
-    path = tmp_path_factory.mktemp("planted") / "detections.json"
+    folder = tmp_path_factory.mktemp("planted")
+    path = folder / "detections.json"
     path.write_text(json.dumps(truth))
+    # the model of a detector that fires falsely in one frame of fifty, and misses nothing
+    write_model_file(folder / "model.json", DetectorModel(0.0, 0.02, None, "hand-written"))
     return path, start, other
 
 
-def _episode(bundle, planted, method="pomp", overrides=()):
+def _episode(bundle, planted, method="pomp", overrides=(), model=True):
     path, start, _ = planted
-    return play_episode(EpisodeSpec(str(bundle), TARGET, start, method, f"file:{path}", 60, 0, planner_settings(overrides)))
+    spec = f"file:{path},model={path.parent / 'model.json'}" if model else f"file:{path}"
+    return play_episode(EpisodeSpec(str(bundle), TARGET, start, method, spec, 60, 0, episode_settings(overrides)))
 
 
 def _shows_target(scene, image):
@@ -55,21 +63,28 @@ def test_the_paper_rule_stops_at_the_planted_false_positive(tiny_scene, tiny_bun
 
 
 @pytest.mark.parametrize("method", ["pomp", "partial-pomp"])
-def test_verification_does_not_stop_at_it_and_finds_the_target(tiny_scene, tiny_bundle, planted, method):
+def test_the_evidence_rule_does_not_stop_at_it_and_finds_the_target(tiny_scene, tiny_bundle, planted, method):
     scene = load_scene(tiny_scene)
     paper = _episode(tiny_bundle, planted, method, PAPER)
     ep = _episode(tiny_bundle, planted, method)
     events = [s.evidence["event"] for s in ep.steps if s.evidence["event"]]
-    planted_id = ep.steps[0].evidence["committed"]["id"]
-    assert ep.steps[0].evidence["committed"]["confirmed"] is False  # one view is not a commitment
-    assert any(e in (f"not in view {planted_id}", f"needs another view {planted_id}", f"dropped {planted_id}") for e in events), events
-    assert f"verified {planted_id}" not in events
+    first = ep.steps[0].evidence
+    assert first["n_hypotheses"] == 1
+    planted_id = 0
+    assert f"stopped at {planted_id}" not in events, events
     assert ep.result.final_image != paper.result.final_image
     assert ep.result.metrics.success, events
     assert _shows_target(scene, ep.result.final_image)
 
 
-def test_verified_episodes_are_deterministic(tiny_bundle, planted):
+def test_an_uncalibrated_detector_is_taken_at_its_word(tiny_bundle, planted):
+    """Without a model file the stated default (0 / 0) makes a detection certain: the paper's stop."""
+    paper = _episode(tiny_bundle, planted, "pomp", PAPER, model=False)
+    ep = _episode(tiny_bundle, planted, "pomp", model=False)
+    assert ep.result.final_image == paper.result.final_image and not ep.result.metrics.success
+
+
+def test_evidence_episodes_are_deterministic(tiny_bundle, planted):
     a, b = _episode(tiny_bundle, planted), _episode(tiny_bundle, planted)
     assert [s.pose for s in a.steps] == [s.pose for s in b.steps]
     assert [s.evidence for s in a.steps] == [s.evidence for s in b.steps]
