@@ -35,4 +35,4 @@ def test_it_prints_the_table_and_a_json_line_for_a_given_set(tiny_bundle, tmp_pa
     assert data["seed"] == 9 and row["set"] == "tiny" and row["clean"]["episodes"] == 1
     assert all(row[k]["episodes"] == 1 for k in ("fp40", "fp80", "miss80", "paper_clean", "paper_miss80"))
     assert any(line.startswith("| tiny (1 per scene, 1) |") for line in lines)
-    assert "--set success_rule.max_centre_offset=0.5" in res.stderr and "--set planner.verification.enabled=false" in res.stderr
+    assert "--set success_rule.max_centre_offset=0.5" in res.stderr and "--set evidence.enabled=false" in res.stderr

@@ -133,9 +133,11 @@ def method_code(name: str) -> str:
 def method_code_files(name: str) -> dict[str, str]:
     """``{module: sha256 of its source}`` of a method's code: the module that registers it and
     every module of that module's package it imports, transitively (for the built-ins,
-    `pipelines.methods`; for a plug-in, its own package; a top-level plug-in module alone)."""
+    `pipelines.methods` and the evidence rule they share, `pipelines.evidence`; for a plug-in, its
+    own package; a top-level plug-in module alone)."""
     top = registered_method(name).make_policy.__module__
     package = top.rpartition(".")[0]
+    packages = (package, "pipelines.evidence") if package == "pipelines.methods" else (package,)
     files: dict[str, str] = {}
     todo = [top]
     while todo:
@@ -146,14 +148,15 @@ def method_code_files(name: str) -> dict[str, str]:
         data = path.read_bytes()
         files[mod] = hashlib.sha256(data).hexdigest()
         if package:
-            todo += sorted(m for m in _imported_modules(ast.parse(data), mod) if m.startswith(package + "."))
+            todo += sorted(m for m in _imported_modules(ast.parse(data), mod) if m.startswith(tuple(p + "." for p in packages)))
     return dict(sorted(files.items()))
 
 
 @lru_cache(maxsize=64)
 def resolved_configs(settings: EpisodeSettings) -> dict[str, Any]:
     """The episode's resolved configs as plain data."""
-    return {"planner": to_dict(settings.planner), "success_rule": to_dict(settings.success_rule), "docking": to_dict(settings.docking)}
+    return {"planner": to_dict(settings.planner), "success_rule": to_dict(settings.success_rule), "docking": to_dict(settings.docking),
+            "evidence": to_dict(settings.evidence)}
 
 
 def provenance(spec: EpisodeSpec) -> dict[str, Any]:

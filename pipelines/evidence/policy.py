@@ -49,6 +49,7 @@ class EvidenceSearchThenDock(SearchThenDock):
         rewards = ctx.planner.rewards
         self.move_cost = move_cost(rewards.found_reward, rewards.step_reward)
         self._localisers: dict[int, TargetLocaliser] = {}
+        self._depth_read: set[int] = set()  # hypotheses whose estimate was read from depth
         self._shows: dict[int, float] = {}  # s_h per hypothesis (`pipelines.evidence.value`)
         self._history: list[tuple[int, str, np.ndarray]] = []  # (pose, image, T) of every frame so far
         self._committed: Hypothesis | None = None
@@ -102,13 +103,14 @@ class EvidenceSearchThenDock(SearchThenDock):
             if pose in h.support:
                 continue  # a frame seen again adds nothing (AVD's frames are fixed): no re-localisation
             found = self._localisers.setdefault(h.id, self.new_localiser(fuse_depth=True)).localise(image, T, box)
-            if found is not None and (found.from_depth or h.bearing_only):
+            if found is not None and (found.from_depth or h.id not in self._depth_read):
                 h.xyz_m = found.xyz_m
                 self._moved.add(h.id)
                 self._shows[h.id] = 1.0 - self.model.view_miss  # a new estimate: its destinations are a new bet
-                if found.from_depth and h.bearing_only:
-                    h.bearing_only = False
+                if found.from_depth and h.id not in self._depth_read:  # read from depth once: a bearing guess no longer moves it
+                    self._depth_read.add(h.id)
                     self._refined.add(h.id)
+                    h.bearing_only = False
                     h.checkable = self._detect_others is not None
             h.support.add(pose)
             h.last_step = step
@@ -200,7 +202,7 @@ class EvidenceSearchThenDock(SearchThenDock):
             return h.xyz_m
         if h.id not in self._moved or not self._docker.accepts_detections:
             return None
-        self._docker.on_detection(h.xyz_m, pose, refined=h.id in self._refined, fused=not h.bearing_only)
+        self._docker.on_detection(h.xyz_m, pose, refined=h.id in self._refined, fused=h.id in self._depth_read)
         return h.xyz_m
 
     def _give_up(self, event: str | None) -> None:

@@ -1,4 +1,4 @@
-"""The false-positive handling's hypotheses keep their depth reading: a later view that gives only
+"""The evidence rule's hypotheses keep their depth reading: a later view that gives only
 a bearing-only guess (the box in the depth camera's blind side strip, `docking.localiser`) does not
 move a hypothesis whose point came from depth; a later depth reading does."""
 
@@ -10,7 +10,7 @@ from docking.localiser import Localisation
 from mapping.avd import load_scene
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
-from pipelines.methods.verified import VerifiedSearchThenDock
+from pipelines.evidence.policy import EvidenceSearchThenDock
 from pipelines.episode.spec import EpisodeSpec
 
 TARGET = "tapatio_hot_sauce"
@@ -31,7 +31,7 @@ def test_a_bearing_only_guess_does_not_replace_a_depth_reading(tiny_scene, tiny_
     target_id = scene.instance_ids[TARGET]
     frames = [im for im in scene.images if any(b.instance_id == target_id for b in im.boxes)][:3]
     ctx = EpisodeContext.load(EpisodeSpec(str(tiny_bundle), TARGET, frames[0].name, "pomp", "gt", 60, 0))
-    policy = VerifiedSearchThenDock(ctx, replan=True)
+    policy = EvidenceSearchThenDock(ctx, replan=True)
     near = np.array([1.0, 1.0, 0.5])
     script = [
         Localisation(near, "depth", 0.9), Localisation(near, "depth", 0.9),  # frame 0: probe, then the hypothesis' own localiser

@@ -204,7 +204,7 @@ def test_case02_a_methods_code_is_in_the_provenance(tmp_path) -> None:
     from pipelines.episode.provenance import method_code, method_code_files
 
     files = method_code_files("pomp")
-    assert {"pipelines.methods.pomp", "pipelines.methods.search_then_dock", "pipelines.methods.verified"} <= set(files)
+    assert {"pipelines.methods.pomp", "pipelines.methods.search_then_dock", "pipelines.evidence.policy", "pipelines.evidence.model"} <= set(files)
     assert "pipelines.methods.random_walk" not in files
     code = "from pipelines.episode.provenance import method_code; print(method_code('pomp'))"
     other = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
