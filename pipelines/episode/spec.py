@@ -56,8 +56,10 @@ class EpisodeSpec:
         from the defaults (`pipelines.episode.settings.EpisodeSettings.changed`), under the names
         episodes carried when they held override strings (``planner_overrides``, the success
         rule's as ``destination_overrides``, docking's only when there are any), so report
-        folders written then still resume where their overrides were written canonically
-        (``verification.enabled=false``; the evidence rule's settings are keyed as ``evidence_rule``)."""
+        folders written then still resume where their overrides were written canonically: the
+        paper's rule (``evidence.enabled=false``) is keyed as its old planner override
+        ``verification.enabled=false``; the evidence rule as ``evidence_rule``, its version
+        `EVIDENCE_RULE` and its changed settings, so the counting rule's episodes are run again)."""
         fields = asdict(self)
         del fields["settings"]
         fields["planner_overrides"] = list(self.settings.changed("planner"))
@@ -67,8 +69,11 @@ class EpisodeSpec:
             fields["docking_overrides"] = list(docking)
         from pipelines.episode.registry import method
 
-        if self.settings.evidence.enabled and "evidence" in method(self.method).settings:
-            fields["evidence_rule"] = [EVIDENCE_RULE, *self.settings.changed("evidence")]
+        if "evidence" in method(self.method).settings:
+            if self.settings.evidence.enabled:
+                fields["evidence_rule"] = [EVIDENCE_RULE, *self.settings.changed("evidence")]
+            else:  # the paper's rule, keyed as it was when it was a planner setting
+                fields["planner_overrides"].append("verification.enabled=false")
         return fields
 
     def key(self) -> str:

@@ -128,6 +128,7 @@ def upgrade_recorded_config(config: dict[str, Any]) -> dict[str, Any]:
     if not any(k in config for k in (*LEGACY_LISTS, *LEGACY_KEYS)):
         return config
     data, texts, _ = _legacy_file(config)
+    texts, _ = moved_verification_keys(texts)
     return json.loads(canonical_json(asdict(from_data(EvalConfig, data, texts))))
 
 

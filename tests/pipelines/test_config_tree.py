@@ -55,9 +55,10 @@ def test_old_forms_still_work_with_a_notice_naming_the_new_key():
     assert len(notices) == 1 and "planner.search.n_simulations=64" in notices[0]
     cfg, notices = parse_eval_config(None, ['planner_overrides=["verification.enabled=false"]', 'docking_overrides=["replan_min_shift_m=0.5"]',
                                             "sweep_ratios=[0.0,0.4]", "chunk_size=3", "protocol.eat_max_steps=9"])  # fmt: skip
-    assert not cfg.planner.verification.enabled and cfg.docking.replan_min_shift_m == 0.5
+    assert not cfg.evidence.enabled and cfg.docking.replan_min_shift_m == 0.5
     assert cfg.sweep.ratios == (0.0, 0.4) and cfg.executor.chunk_size == 3 and cfg.protocol.eat_max_steps == 9
-    assert len(notices) == 4 and any("planner.verification.enabled=false" in n for n in notices)
+    assert len(notices) == 5 and any("planner.verification.enabled=false" in n for n in notices)
+    assert any("use --set evidence.enabled=false" in n for n in notices)
     assert any("executor.chunk_size=3" in n for n in notices)
 
 
@@ -94,22 +95,32 @@ def _legacy_key(spec: EpisodeSpec, planner: list[str], success_rule: list[str] =
     return hashlib.sha256(canonical_json(fields).encode()).hexdigest()[:16]
 
 
-@pytest.mark.parametrize("overrides, planner, rule, docking", [
-    ((), [], [], []),
-    (("planner.verification.enabled=false",), ["verification.enabled=false"], [], []),
+@pytest.mark.parametrize("method, overrides, planner, rule, docking", [
+    ("random", (), [], [], []),
+    # the paper's rule keeps its old key, in either form
+    ("pomp", ("evidence.enabled=false",), ["verification.enabled=false"], [], []),
+    ("partial-pomp", ("planner.verification.enabled=false",), ["verification.enabled=false"], [], []),
     # (max_centre_offset=0.5 is the default since issue 21: a folder written with it re-runs once, its
     # episodes' resolved success rule now has the `derived` key)
-    (("planner.search.n_simulations=64", "success_rule.max_centre_offset=0.25", "docking.replan_min_shift_m=0.5"),
+    ("random", ("planner.search.n_simulations=64", "success_rule.max_centre_offset=0.25", "docking.replan_min_shift_m=0.5"),
      ["search.n_simulations=64"], ["max_centre_offset=0.25"], ["replan_min_shift_m=0.5"]),
 ])  # fmt: skip
-def test_episodes_keep_their_keys(overrides, planner, rule, docking):
-    spec = EpisodeSpec("/b", "t", "s.jpg", "pomp", "gt", 100, 3, episode_settings(overrides))
+def test_episodes_keep_their_keys(method, overrides, planner, rule, docking):
+    spec = EpisodeSpec("/b", "t", "s.jpg", method, "gt", 100, 3, episode_settings(overrides))
     assert spec.key() == _legacy_key(spec, planner, rule, docking)
+
+
+def test_the_evidence_rule_is_another_experiment_than_the_counting_rule_before_it():
+    from pipelines.episode.spec import EVIDENCE_RULE
+
+    spec = EpisodeSpec("/b", "t", "s.jpg", "pomp", "gt", 100, 3, episode_settings(["evidence.view_margin=0.2"]))
+    assert spec.key_fields()["evidence_rule"] == [EVIDENCE_RULE, "view_margin=0.2"]
+    assert spec.key() != _legacy_key(spec, [], [], [])
 
 
 def test_changed_settings_rebuild_the_config():
     cfg = episode_settings(["planner.search.n_simulations=64", "planner.actions=[\"forward\",\"rotate_cw\"]",
-                            "planner.search.time_budget_s=0.05", "planner.verification.lone_stop_positions=none"]).planner  # fmt: skip
+                            "planner.search.time_budget_s=0.05", "planner.detector.miss_probability=0.25"]).planner  # fmt: skip
     from common.config import load_config
 
     assert load_config(PlannerConfig, None, changed_settings(cfg)) == cfg
@@ -117,7 +128,7 @@ def test_changed_settings_rebuild_the_config():
 
 def test_an_old_report_folder_resumes(tmp_path):
     """config.json written before the one tree (override strings) is the same experiment."""
-    cfg = EvalConfig(planner=episode_settings(["planner.verification.enabled=false"]).planner)
+    cfg = EvalConfig(evidence=episode_settings(["evidence.enabled=false"]).evidence)
     first, _ = _run(tmp_path, "old", config=cfg)
     path = tmp_path / "old" / "config.json"
     recorded = json.loads(path.read_text())
