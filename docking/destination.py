@@ -10,7 +10,7 @@ Rule (the paper's "closest admissible pose that sees the target position, facing
    `max_heading_error_rad`; and, when the target point has a height (a 3-D point), whose camera
    has it inside the vertical field of view: ``|atan2(z_target - z_camera, distance)| <=
    vertical_fov_rad / 2 - vertical_margin_rad`` (cameras are level and at the camera plane's
-   height, as on AVD's robot: `DestinationConfig.camera_plane_height`). The
+   height, as on AVD's robot: `camera_heights_m`). The
    visibility cache is 2-D, so without this test the closest pose is often so near that an object
    on the floor or a low shelf lies below the image. The closest of those (ties: smaller heading
    error, then lower index) is the destination.
@@ -56,15 +56,6 @@ class DestinationConfig:
     vertical_fov_rad: float = AVD_KINECT_1080P.vertical_fov_rad
     """Full vertical field of view of the camera, radians (default: AVD's Kinect-1, 53.6 degrees;
     pass ``CameraIntrinsics`` 's value for other cameras); 0 disables the vertical test."""
-    camera_plane_height: bool = True
-    """The vertical test puts every camera at the median camera height (the camera plane) instead
-    of its own pose's z: AVD's robot carries its camera at one height over a flat floor, so the
-    poses' z differences are pose error (COLMAP-like, `mapping.synthetic.pose_noise`: 5 mm per
-    position and per image), and a floor object's success-set views lie in a ring a few
-    centimetres wide, where a camera 13 mm low passed the test one lattice step too far
-    (synthetic kinect scenes, refined poses, POMP SR by the poses' z / by the plane: easy 0.93 /
-    0.93, medium 0.95 / 0.95 (APL 24.9 / 23.9), hard 0.94 / 0.97; scenes with exact poses are
-    unchanged, and so are the 1500 EAT episodes on the real metadata). False uses each pose's own z."""
     vertical_margin_rad: float = 0.0
     """The target point must lie this far inside the vertical field of view, radians. With 0, the
     localised point (the object's nearest surface point) just in view: the closest such pose
@@ -175,10 +166,12 @@ def _position_distance(xy: np.ndarray, pose_graph: PoseGraph, same_spot_m: float
 
 def camera_heights_m(pose_graph: PoseGraph, config: DestinationConfig) -> np.ndarray:
     """float64 (N,) world z of each camera for the vertical field-of-view test, metres: the median
-    camera z (the camera plane) for every pose with `DestinationConfig.camera_plane_height`, else
-    each pose's own."""
+    camera z (the camera plane) for every pose. AVD's robot carries its camera at one height over
+    a flat floor, so the poses' z differences are pose error (COLMAP-like, `mapping.synthetic.pose_noise`:
+    5 mm per position and per image), and a floor object's success-set views lie in a ring a few
+    centimetres wide, where a camera 13 mm low passed the test one lattice step too far."""
     z = np.asarray(pose_graph.camera_z_m, dtype=np.float64)
-    return np.full(len(z), float(np.median(z))) if config.camera_plane_height and len(z) else z
+    return np.full(len(z), float(np.median(z))) if len(z) else z
 
 
 def view_geometry(point: np.ndarray, pose_graph: PoseGraph, config: DestinationConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

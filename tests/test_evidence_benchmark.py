@@ -27,12 +27,14 @@ def test_without_the_real_homes_it_says_so_and_exits_2(tmp_path):
 
 
 def test_it_prints_the_table_and_a_json_line_for_a_given_set(tiny_bundle, tmp_path):
-    res = _run(["--scene-set", f"tiny={tiny_bundle}", "--episodes", "1", "--workers", "1", "--work", str(tmp_path / "w")], {}, tmp_path)
+    res = _run(["--scene-set", f"tiny={tiny_bundle}", "--episodes", "1", "--workers", "1", "--declare", "2", "--work", str(tmp_path / "w")], {}, tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
     lines = res.stdout.strip().splitlines()
     data = json.loads(lines[-1])
     row = data["rows"][0]
     assert data["seed"] == 9 and row["set"] == "tiny" and row["clean"]["episodes"] == 1
     assert all(row[k]["episodes"] == 1 for k in ("fp40", "fp80", "miss80", "paper_clean", "paper_miss80"))
-    assert any(line.startswith("| tiny (1 per scene, 1) |") for line in lines)
+    assert any(line.startswith("| tiny (1 per scene, 1) | rule |") for line in lines)
+    assert [r["rule"] for r in data["rows"]] == ["rule", "declared ×2"] and data["rows"][1]["fp80"]["episodes"] == 1
+    assert "--detector noisy:declare=2" in res.stderr
     assert "--set success_rule.max_centre_offset=0.5" in res.stderr and "--set evidence.enabled=false" in res.stderr

@@ -85,12 +85,20 @@ def sweep_noise_model(detector: str) -> str:
     return str(d.options["model"])
 
 
-def sweep_detector(kind: str, ratio: float, seed: int, model: str = NOISE_MODELS[0]) -> str:
+def sweep_declare(detector: str) -> float:
+    """The ``declare=F`` of a sweep's base detector (1 for ``gt``): its sweep points declare rates F
+    times their noise model's (a mis-specified detector model, `pipelines.episode.detectors.noisy`)."""
+    return 1.0 if detector == "gt" else float(parse_detector_spec(detector).options.get("declare", 1.0))
+
+
+def sweep_detector(kind: str, ratio: float, seed: int, model: str = NOISE_MODELS[0], declare: float = 1.0) -> str:
     """Detector spec of a sweep point: ground truth with `ratio` missed detections or false positives
-    under the noise `model` (``counts``: exactly ratio × N boxes per target; ``per-box``)."""
+    under the noise `model` (``counts``: exactly ratio × N boxes per target; ``per-box``), declaring
+    `declare` times its rates."""
     miss, fp = (ratio, 0.0) if kind == "missing" else (0.0, ratio)
     spec = f"noisy:miss={miss:g},fp={fp:g},seed={seed}"
-    return spec if model == NOISE_MODELS[0] else f"{spec},model={model}"
+    spec = spec if model == NOISE_MODELS[0] else f"{spec},model={model}"
+    return spec if declare == 1.0 else f"{spec},declare={declare:g}"
 
 
 def plan_episodes(
@@ -115,6 +123,7 @@ def plan_episodes(
         raise PompError(f"--methods names {twice[0]!r} twice")
     kinds = sweep_kinds(sweep)
     model = sweep_noise_model(detector) if kinds else None
+    declare = sweep_declare(detector) if kinds else 1.0
     names = [i.scene for i in infos]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -138,7 +147,7 @@ def plan_episodes(
         ep_seed = derive_seed(seed, "episode", t.scene, t.target, t.start_image)
         for kind, ratio in points:
             # counts: one noisy scene per (scene, target, seed), whatever the start; per-box: per episode
-            det = detector if kind is None or ratio is None else sweep_detector(kind, ratio, seed if model == NOISE_MODELS[0] else ep_seed, model or "")
+            det = detector if kind is None or ratio is None else sweep_detector(kind, ratio, seed if model == NOISE_MODELS[0] else ep_seed, model or "", declare)
             for m in methods:
                 spec = EpisodeSpec(info.bundle_dir, t.target, t.start_image, m, det, max_steps, ep_seed, settings)
                 plan.append(PlannedEpisode(spec, info.scene, info.difficulty, ratio, kind, eat_lists.get(info.scene)))

@@ -93,8 +93,7 @@ def test_vertical_test_puts_cameras_at_the_camera_plane():
     cfg = DestinationConfig(vertical_fov_rad=math.radians(54))
     choice = choose_destination_detailed(floor, noisy, vis, SPEC, cfg)
     assert (choice.pose, choice.rule) == (8, "in-view")
-    own = DestinationConfig(vertical_fov_rad=math.radians(54), camera_plane_height=False)
-    assert choose_destination(floor, noisy, vis, SPEC, own) == 4 and choose_destination(floor, G, vis, SPEC, own) == 8
+    assert choose_destination(floor, G, vis, SPEC, cfg) == 8  # the same as with every camera at 1 m
 
 
 def test_unknown_depth_counts_as_confirmed_where_the_cache_sees():

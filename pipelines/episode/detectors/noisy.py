@@ -20,7 +20,7 @@ the expectation under their noise model, derived in `pipelines.episode.detectors
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -110,9 +110,17 @@ class DeclaredRates:
         return self.model_for(None)
 
     def model_for(self, target_ids: frozenset[int] | None) -> DetectorModel:
-        """Its per-frame rates for a target (None: pooled), the expectation over the seed's draws."""
+        """Its per-frame rates for a target (None: pooled), the expectation over the seed's draws;
+        with ``declare=F``, each rate F times that (at most 0.99): a mis-specified model, for
+        measuring how the rules that read it degrade."""
         if target_ids not in self._models:
-            self._models[target_ids] = declared_model(self.scene, self.noise_model, self.miss, self.fp, target_ids)
+            model = declared_model(self.scene, self.noise_model, self.miss, self.fp, target_ids)
+            if self.declare != 1.0:
+                f = self.declare
+                model = replace(model, miss_probability=min(0.99, f * model.miss_probability),
+                                false_positive_probability=min(0.99, f * model.false_positive_probability),
+                                source=f"{model.source},declare={f:g}")  # fmt: skip
+            self._models[target_ids] = model
         return self._models[target_ids]
 
 
@@ -126,6 +134,8 @@ class NoisyDetector(DeclaredRates):
     fp: float
     seed: int
     spec: str = ""
+    declare: float = 1.0
+    """The declared rates are this many times the noise model's (``declare=F``; 1: the true ones)."""
     _drawn: dict[frozenset[int], NoisyScene] = field(default_factory=dict, repr=False)
     _models: dict[frozenset[int] | None, DetectorModel] = field(default_factory=dict, repr=False)
     noise_model = "counts"
@@ -164,6 +174,8 @@ class PerBoxNoisyDetector(DeclaredRates):
     fp: float
     seed: int
     spec: str = ""
+    declare: float = 1.0
+    """The declared rates are this many times the noise model's (``declare=F``; 1: the true ones)."""
     _models: dict[frozenset[int] | None, DetectorModel] = field(default_factory=dict, repr=False)
     noise_model = "per-box"
 

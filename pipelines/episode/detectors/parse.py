@@ -126,8 +126,11 @@ def parse_detector_spec(spec: str) -> DetectorSpec:
             raise ConfigError(f"detector 'gt' takes no options, got {rest!r}")
         return DetectorSpec(spec, kind, None, {})
     if kind == "noisy":
-        opts = _parse_options(rest, {"miss": float, "fp": float, "seed": int, "model": str}, "noisy")
-        opts = {"miss": opts.get("miss", 0.0), "fp": opts.get("fp", 0.0), "seed": opts.get("seed", 0), "model": opts.get("model", NOISE_MODELS[0])}
+        opts = _parse_options(rest, {"miss": float, "fp": float, "seed": int, "model": str, "declare": float}, "noisy")
+        opts = {"miss": opts.get("miss", 0.0), "fp": opts.get("fp", 0.0), "seed": opts.get("seed", 0), "model": opts.get("model", NOISE_MODELS[0]),
+                "declare": opts.get("declare", 1.0)}  # fmt: skip
+        if not (math.isfinite(opts["declare"]) and 0.0 < opts["declare"] <= 100.0):
+            raise ConfigError(f"detector 'noisy': declare={opts['declare']} must lie in (0, 100] (the factor on its declared rates)")
         for key in ("miss", "fp"):
             if not 0.0 <= opts[key] <= 1.0:
                 raise ConfigError(f"detector 'noisy': {key}={opts[key]} must lie in [0, 1]")
@@ -149,7 +152,7 @@ def parse_detector_spec(spec: str) -> DetectorSpec:
         options = {"threshold": _threshold(opts.get("threshold", 0.5)), "device": opts.get("device", "auto")}
         return DetectorSpec(spec, kind, Path(path), options, _model_path(opts, kind))
     near = difflib.get_close_matches(kind, DETECTOR_KINDS, n=1, cutoff=0.0)
-    raise ConfigError(f"unknown detector {spec!r}; kinds: gt, noisy:miss=R,fp=Q,seed=S[,model=counts|per-box], file:PATH[,model=M.json], torchscript:PATH[,model=M.json]" + (f" (did you mean {near[0]!r}?)" if near else ""))
+    raise ConfigError(f"unknown detector {spec!r}; kinds: gt, noisy:miss=R,fp=Q,seed=S[,model=counts|per-box,declare=F], file:PATH[,model=M.json], torchscript:PATH[,model=M.json]" + (f" (did you mean {near[0]!r}?)" if near else ""))
 
 
 def parse_detector(spec: str, scene: AvdScene, cache_dir: str | Path | None = None) -> Detector:
@@ -164,7 +167,7 @@ def parse_detector(spec: str, scene: AvdScene, cache_dir: str | Path | None = No
         return GroundTruthDetector(scene, d.text)
     if d.kind == "noisy":
         cls = NoisyDetector if d.options["model"] == "counts" else PerBoxNoisyDetector
-        return cls(scene, d.options["miss"], d.options["fp"], d.options["seed"], d.text)
+        return cls(scene, d.options["miss"], d.options["fp"], d.options["seed"], d.text, d.options["declare"])
     model_file = read_model_file(d.model_path) if d.model_path is not None else None
     if d.kind == "file":
         return FileDetector(scene, load_detections_file(d.path, scene), d.options["threshold"], d.text, model_file)
