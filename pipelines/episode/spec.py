@@ -59,7 +59,7 @@ class EpisodeSpec:
         folders written then still resume where their overrides were written canonically: the
         paper's rule (``evidence.enabled=false``) is keyed as its old planner override
         ``verification.enabled=false``; the evidence rule as ``evidence_rule``, its version
-        `EVIDENCE_RULE` and its changed settings, so the counting rule's episodes are run again)."""
+        `EVIDENCE_RULE` and its resolved settings, so the counting rule's episodes are run again)."""
         fields = asdict(self)
         del fields["settings"]
         fields["planner_overrides"] = list(self.settings.changed("planner"))
@@ -71,7 +71,7 @@ class EpisodeSpec:
 
         if "evidence" in method(self.method).settings:
             if self.settings.evidence.enabled:
-                fields["evidence_rule"] = [EVIDENCE_RULE, *self.settings.changed("evidence")]
+                fields["evidence_rule"] = {"version": EVIDENCE_RULE, **asdict(self.settings.evidence)}  # resolved: a new default is a new experiment
             else:  # the paper's rule, keyed as it was when it was a planner setting
                 fields["planner_overrides"].append("verification.enabled=false")
         return fields

@@ -30,13 +30,13 @@ class EvidenceConfig:
     """A hypothesis is in a frame's view only when it projects at least this fraction of the image
     width inside either edge (a box cut by the edge is what detectors miss first), fraction of the
     width in [0, 0.5)."""
-    view_miss_probability: float = 0.3
+    view_miss_probability: float = 0.2
     """P(a frame whose view the map says holds a true hypothesis' estimate shows no box of the
     target), from the map and the estimate, not the detector: furniture the 2-D grid does not
     know, an estimate off by a bearing step. It weighs a silent view of a hypothesis, and it is
     the chance that a docking destination picked for a true estimate does not show the target.
-    Measured on ../shared/avd with ground-truth targets: `benchmarks/evidence.py --measure-views`;
-    probability in (0, 1)."""
+    Measured, not tuned: `benchmarks/view_miss.py` on ../shared/avd's three scenes gives 0.21
+    pooled (0.09 / 0.15 / 0.32 on Home_005_2 / Home_001_2 / Home_003_2); probability in (0, 1)."""
 
     def __post_init__(self) -> None:
         for name in ("agree_radius_m", "bearing_agree_radius_m"):

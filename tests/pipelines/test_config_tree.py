@@ -114,7 +114,8 @@ def test_the_evidence_rule_is_another_experiment_than_the_counting_rule_before_i
     from pipelines.episode.spec import EVIDENCE_RULE
 
     spec = EpisodeSpec("/b", "t", "s.jpg", "pomp", "gt", 100, 3, episode_settings(["evidence.view_margin=0.2"]))
-    assert spec.key_fields()["evidence_rule"] == [EVIDENCE_RULE, "view_margin=0.2"]
+    rule = spec.key_fields()["evidence_rule"]
+    assert rule["version"] == EVIDENCE_RULE and rule["view_margin"] == 0.2 and rule["view_miss_probability"] == 0.2
     assert spec.key() != _legacy_key(spec, [], [], [])
 
 
