@@ -2,7 +2,8 @@
 planning/docking never import open3d, rerun, click or torch; inside pipelines/, the command line is
 on top and the benchmark's definitions at the bottom; the method modules (`pipelines.methods`) sit
 above the episode layer, which finds them through its registry, never by name; the Gymnasium
-environment (env/) sits beside the methods, over the episode's step; figures and recordings (viz/)
+environment (env/) sits beside the methods, over the episode's step, and so does the false-positive
+handling (evidence/), which the methods use; figures and recordings (viz/)
 never import the evaluation. No module imports itself through others (no import
 circle, counting imports inside functions too). And the size rules that keep modules
 readable: no module over 400 lines, no function in pipelines/ over 80 lines."""
@@ -28,6 +29,9 @@ PIPELINES_FORBIDDEN = {
     # the Gymnasium environment drives the episode's step; the methods (outside policies) use its observation
     "env": {"cli", "evaluation", "mapbuild", "methods", "viz"},
     "methods": {"cli", "evaluation", "mapbuild", "viz"},
+    # the false-positive handling extends the paper's policy (methods.search_then_dock) for the methods
+    # that use it; it knows nothing of commands, reports, builds or recordings
+    "evidence": {"cli", "env", "evaluation", "mapbuild", "viz"},
     "evaluation": {"cli", "env", "mapbuild"},
     "mapbuild": {"cli", "env", "episode", "evaluation", "avdb"},
     "viz": {"cli", "env", "mapbuild", "evaluation"},

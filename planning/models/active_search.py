@@ -7,7 +7,8 @@ pose sees the target cell and the detector fires, the reward is `found_reward` a
 ends; otherwise the reward is `step_reward`, or `revisit_reward` when the new pose was visited
 before in this run (a blocked move is thus a revisit). Observation: 1 if the detector reports the
 target from the new pose, else 0, with P(0 | seen) = miss and P(1 | not seen) = false positive
-(both 0: the paper's deterministic model, observation = seen).
+(both 0: the paper's deterministic model, observation = seen); with error rates, a revisited pose
+observes 0 and finds nothing (AVD's frames are fixed: its frame says what it said before).
 
 State packing (int64): ``pose << POSE_SHIFT | target`` (`pack_state`, `state_pose`,
 `state_target`; poses and candidate columns below 2**31). "Does pose p see cell t" is one bit of
@@ -232,13 +233,18 @@ def avs_step(m, s, a, rng):
     target = state_target(s)
     nxt = np.int64(i32p(m.transitions)[pose * m.n_actions + a])
     s2 = pack_state(nxt, target)
+    sid = i64p(m.sim_id)[0]
+    stamp = i64p(m.stamp)
+    revisit = u8p(m.real_visited)[nxt] != 0 or stamp[nxt] == sid
+    if revisit and not m.deterministic:
+        # AVD's frames are fixed: a pose stood on before shows the frame it showed then, which was
+        # silent (a detection would have ended this simulation; the real run's were accounted for),
+        # so a revisit draws no new detection. (Deterministic: the draw is that frame's anyway.)
+        return s2, 0, m.revisit_reward, False
     seen = sees(m, nxt, target)
     o = _detect(m, seen, rng)
     if seen and o == 1:
         return s2, o, m.found_reward, True
-    sid = i64p(m.sim_id)[0]
-    stamp = i64p(m.stamp)
-    revisit = u8p(m.real_visited)[nxt] != 0 or stamp[nxt] == sid
     store(stamp, nxt, sid)
     return s2, o, (m.revisit_reward if revisit else m.step_reward), False
 

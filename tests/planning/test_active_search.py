@@ -72,6 +72,21 @@ def test_detector_model_in_simulation(corridor):
     assert abs(unseen.mean() - 0.1) < 0.01
 
 
+def test_with_error_rates_a_revisited_pose_observes_nothing_new(corridor):
+    """AVD's frames are fixed: a pose stood on before, in the real run or earlier in the same
+    simulation, shows its silent frame again, however often the detector would misfire or miss."""
+    det = DetectorModelConfig(miss_probability=0.3, false_positive_probability=0.5)
+    m = model(corridor, detector=det)
+    m.visit(2)  # the real run stood at pose 2, which sees cell 0
+    rng = make_rng(3)
+    again = [env_step(m, m.state(1, 0), FWD, rng) for _ in range(2000)]
+    assert all(x[1:] == (0, -10.0, False) for x in again)
+    rng = address(make_rng(4))
+    for seed in range(50):  # within one simulation: back to pose 1 (target at cell 1, seen from pose 1) finds nothing
+        out = _one_simulation(m.params, m.state(0, 0), np.array([FWD, BWD, FWD]), rng)
+        assert out[2][1:] == (0, -10.0, False)
+
+
 def test_model_rejects_inconsistent_inputs(corridor):
     graph, vis = corridor
     with pytest.raises(ValueError, match="poses"):
