@@ -46,7 +46,7 @@ class SearchResult:
         value: V(h, action) at the root, the estimated discounted return (reward units).
         simulations: simulations run in this search.
         seconds: wall-clock time of the search, seconds.
-        n_tree_nodes: history nodes in the tree after the search (reused ones included).
+        n_tree_nodes: history nodes in the tree after the search (reused ones included), count.
         action_values: float64 (A,) V(h, a) at the root; nan for unvisited or illegal actions.
         action_visits: int64 (A,) N(h, a) at the root; -1 for illegal actions.
     """
@@ -164,7 +164,9 @@ class POMCP:
 
         Returns True when a subtree was reused; otherwise the tree is reset.
         """
-        if self.config.reuse_tree and self.tree.reroot(action, observation):
+        cfg = self.config
+        room = cfg.n_simulations if cfg.time_budget_s is None else TIME_BATCH  # what the next search reserves first
+        if cfg.reuse_tree and self.tree.reroot(action, observation, room):
             return True
         self.reset()
         return False
@@ -250,7 +252,7 @@ def _rollout(model, s, depth, max_depth, gamma, rng):
 
 
 @njit(cache=True)
-def _simulate(model, root_states, cdf, n_sims, v_count, v_first_q, q_count, q_value, q_child, sizes,
+def _simulate(model, root_states, cdf, n_sims, v_count, v_first_q, v_size, q_count, q_value, q_child, sizes,
               path_v, path_q, path_r, gamma, c, max_depth, rng):  # fmt: skip
     n_actions = model.n_actions
     n_obs = model.n_obs
@@ -261,6 +263,7 @@ def _simulate(model, root_states, cdf, n_sims, v_count, v_first_q, q_count, q_va
         depth = 0
         n_path = 0
         tail = 0.0
+        grew = 0  # 1 once this simulation added a history node (its ancestors' v_size grow by one)
         while True:
             if is_absent(v_first_q[v]):
                 # A history new to the tree: add its action nodes, estimate it by a rollout.
@@ -284,12 +287,15 @@ def _simulate(model, root_states, cdf, n_sims, v_count, v_first_q, q_count, q_va
                 sizes[N_VNODES] += 1
                 v_count[child] = 0
                 v_first_q[child] = UNEXPANDED
+                v_size[child] = 1
                 q_child[slot] = child
+                grew = 1
             v = child
         g = tail
         for k in range(n_path - 1, -1, -1):
             g = path_r[k] + gamma * g
             v_count[path_v[k]] += 1
+            v_size[path_v[k]] += grew
             q = path_q[k]
             q_count[q] += 1
             q_value[q] += (g - q_value[q]) / q_count[q]

@@ -6,17 +6,27 @@ column:
 
     vnode v:  v_count[v]   N(h)
               v_first_q[v] its action nodes are v_first_q[v] + a; UNEXPANDED until added
+              v_size[v]    history nodes in the subtree of v, v included (the live count)
     qnode q:  q_count[q]   N(ha); ILLEGAL for an action the model forbids in this history
               q_value[q]   V(ha)
               q_child[child_slot(q, n_obs, o)]  the vnode hao; NO_CHILD until o was seen after a
-    sizes[N_VNODES], sizes[N_QNODES]  nodes in use (an array, so compiled code grows it in place)
+    sizes[N_VNODES], sizes[N_QNODES]  slots in use, garbage included (an array, so compiled code
+              grows it in place)
 
-The root is always vnode ROOT. The arrays are sized ahead of each batch of simulations (one
-simulation adds at most one history node and one expansion), so the compiled search loop never
-allocates. Reusing the subtree after the real (a, o) copies it into a second set of arrays of the
-same capacity, hao becoming the new root; the two sets then swap, so a step allocates nothing
-(entries beyond the nodes in use are never read before the search writes them: a new history node
-and an expansion initialise their entries).
+The root is always vnode ROOT and, once expanded, its action nodes are qnodes 0..A-1. The arrays
+are sized ahead of each batch of simulations (one simulation adds at most one history node and
+one expansion), so the compiled search loop never allocates; entries beyond the slots in use are
+never read before the search writes them (a new history node and an expansion initialise their
+entries), so the arrays are allocated uninitialised.
+
+Reusing the subtree after the real (a, o) (`SearchTree.reroot`) is lazy: the history node hao
+and its action nodes move into the root's slots (ROOT, qnodes 0..A-1) and the rest of the old tree
+stays where it was, unreachable garbage. Only when the pool lacks room for the next search are
+the live nodes copied (`_compact`, breadth first) into a second set of arrays, which then swaps
+with the first; a compaction sizes the pool to `HEADROOM` times what the live tree and the next
+search need, so it comes every few steps rather than every step (the copy was most of the belief
+update's time: benchmarks/planner.py). Node ids are storage only (the search reads the tree's
+structure, never compares ids), so where a node lies changes no action and no random draw.
 
 Observations are small integers (``0 <= o < model.n_obs``), which all models here have; a model
 with a large observation space would need a hashed child table instead.
@@ -41,6 +51,10 @@ NO_CHILD = -1
 ILLEGAL = -1
 #: history nodes allocated for a fresh tree (it grows as needed)
 INITIAL_CAPACITY = 1024
+#: after a compaction the pool holds at least this many times (live nodes + the room asked for),
+#: so that the garbage of lazy re-roots fills it only after a few steps (memory: two pools of
+#: ~150 bytes per history node; 4 costs ~5 MB at 1024 simulations a step)
+HEADROOM = 4
 
 
 @njit(cache=True, inline="always")
@@ -72,77 +86,118 @@ class SearchTree:
     def __init__(self, n_actions: int, n_obs: int):
         self.n_actions = n_actions
         self.n_obs = n_obs
-        self._compact = None  # `_compact`'s compiled entry point, once known
+        self._kernels: tuple | None = None  # see `_entry_points`
+        self._alloc(INITIAL_CAPACITY)
         self.reset()
 
     def reset(self) -> None:
-        """Empty the tree: only the root, not expanded."""
-        self._alloc(INITIAL_CAPACITY)
-        self._spare: tuple[np.ndarray, ...] | None = None  # the other set of arrays, for `reroot`
+        """Empty the tree: only the root, not expanded (the arrays are kept: unused slots are never read)."""
         self.sizes = np.zeros(2, dtype=np.int64)
         self.sizes[N_VNODES] = 1
         self.v_count[ROOT] = 0
         self.v_first_q[ROOT] = UNEXPANDED
+        self.v_size[ROOT] = 1
 
     def _alloc(self, v_cap: int) -> None:
-        self.v_count = np.zeros(v_cap, dtype=np.int64)
-        self.v_first_q = np.full(v_cap, UNEXPANDED, dtype=np.int64)
+        """A fresh pool of `v_cap` history nodes, uninitialised (see the module doc); drops the spare."""
+        self.v_count = np.empty(v_cap, dtype=np.int64)
+        self.v_first_q = np.empty(v_cap, dtype=np.int64)
+        self.v_size = np.empty(v_cap, dtype=np.int64)
         q_cap = v_cap * self.n_actions
-        self.q_count = np.zeros(q_cap, dtype=np.int64)
-        self.q_value = np.zeros(q_cap, dtype=np.float64)
-        self.q_child = np.full(q_cap * self.n_obs, NO_CHILD, dtype=np.int64)
+        self.q_count = np.empty(q_cap, dtype=np.int64)
+        self.q_value = np.empty(q_cap, dtype=np.float64)
+        self.q_child = np.empty(q_cap * self.n_obs, dtype=np.int64)
+        self._spare: tuple[np.ndarray, ...] | None = None  # the other pool of this capacity, for `_compact`
 
     def arrays(self) -> tuple[np.ndarray, ...]:
-        """(v_count, v_first_q, q_count, q_value, q_child, sizes): the order the kernels take them."""
-        return self.v_count, self.v_first_q, self.q_count, self.q_value, self.q_child, self.sizes
+        """(v_count, v_first_q, v_size, q_count, q_value, q_child, sizes): the order the kernels take them."""
+        return self.v_count, self.v_first_q, self.v_size, self.q_count, self.q_value, self.q_child, self.sizes
+
+    @property
+    def capacity(self) -> int:
+        """History node slots in the pool."""
+        return self.v_count.shape[0]
 
     @property
     def n_vnodes(self) -> int:
-        """History nodes in use."""
-        return int(self.sizes[N_VNODES])
+        """History nodes in the tree (reachable from the root; garbage not counted)."""
+        return int(self.v_size[ROOT])
 
     @property
     def root_expanded(self) -> bool:
         return bool(self.v_first_q[ROOT] != UNEXPANDED)
 
     def reserve(self, n_sims: int) -> None:
-        """Grow the arrays (at least doubling) so that `n_sims` more simulations fit."""
-        need_v = self.n_vnodes + n_sims + 1
-        if need_v <= self.v_count.shape[0]:
-            return
-        cap = max(need_v, 2 * self.v_count.shape[0])
-        old = self.arrays()
-        self._alloc(cap)
-        nv, nq = self.n_vnodes, int(self.sizes[N_QNODES])
-        self.v_count[:nv] = old[0][:nv]
-        self.v_first_q[:nv] = old[1][:nv]
-        self.q_count[:nq] = old[2][:nq]
-        self.q_value[:nq] = old[3][:nq]
-        self.q_child[: nq * self.n_obs] = old[4][: nq * self.n_obs]
+        """Make room (compacting, and growing if needed) so that `n_sims` more simulations fit."""
+        if self.sizes[N_VNODES] + n_sims + 1 > self.capacity:
+            self._compact_from(ROOT, n_sims)
 
-    def reroot(self, action: int, observation: int) -> bool:
+    def reroot(self, action: int, observation: int, room: int = 0) -> bool:
         """Keep only the subtree below the root's (action, observation), its history node the new root.
 
-        Returns False (and leaves the tree as it is) when that node is absent or not expanded.
+        `room`: simulations the next search will run (0 if unknown); when the pool lacks room for
+        them, the live nodes are compacted now rather than in the search. Returns False (and
+        leaves the tree as it is) when that node is absent or not expanded.
         """
-        if not self.root_expanded:
+        promote, _ = self._entry_points()
+        lazy = bool(self.sizes[N_VNODES] + room + 1 <= self.capacity)
+        child = promote(action, observation, lazy, self.n_actions, self.n_obs, *self.arrays()[:-1])
+        if child < 0:
             return False
-        q = int(self.v_first_q[ROOT]) + int(action)
-        child = int(self.q_child[child_slot(q, self.n_obs, int(observation))])
-        if child == NO_CHILD or self.v_first_q[child] == UNEXPANDED:
-            return False
-        old = self.arrays()[:5]
-        spare = self._spare
-        if spare is None or spare[0].shape[0] != old[0].shape[0]:
-            self._alloc(old[0].shape[0])
-        else:
-            self.v_count, self.v_first_q, self.q_count, self.q_value, self.q_child = spare
-        args = (child, self.n_actions, self.n_obs, *old, *self.arrays())
-        if self._compact is None:  # the arrays' types never change: one entry point per tree (`planning.entry`)
-            self._compact = entry_point(_compact, *args)
-        self._compact(*args)
-        self._spare = old
+        if not lazy:
+            self._compact_from(child, room)
         return True
+
+    def _compact_from(self, root: int, room: int) -> None:
+        """Copy the live subtree under `root` into a pool with room for `room` more simulations
+        and at least `HEADROOM` times what both need (the spare pool, or a larger fresh one)."""
+        live = int(self.v_size[root])
+        cap = self.capacity
+        while HEADROOM * (live + room + 1) > cap:
+            cap *= 2
+        old = self.arrays()[:-1]
+        if cap == self.capacity and self._spare is not None:
+            self.v_count, self.v_first_q, self.v_size, self.q_count, self.q_value, self.q_child = self._spare
+        else:
+            self._alloc(cap)
+        _, compact = self._entry_points()
+        compact(root, self.n_actions, self.n_obs, *old, *self.arrays())
+        self._spare = old if cap == old[0].shape[0] else None
+
+    def _entry_points(self) -> tuple:
+        """(`_promote`, `_compact`) compiled for this tree's argument types, which never change
+        (int64 C arrays, Python ints): resolved once per tree (`planning.entry`)."""
+        if self._kernels is None:
+            arrs = self.arrays()[:-1]
+            self._kernels = (
+                entry_point(_promote, 0, 0, True, self.n_actions, self.n_obs, *arrs),
+                entry_point(_compact, 0, self.n_actions, self.n_obs, *arrs, *self.arrays()),
+            )
+        return self._kernels
+
+
+@njit(cache=True)
+def _promote(action, observation, move, n_actions, n_obs, v_count, v_first_q, v_size, q_count, q_value, q_child):
+    """The root's (action, observation) child, or -1 when it is absent or not expanded (then
+    nothing changes). With `move`, the lazy re-root: the child and its action nodes move into the
+    root's slots (ROOT, qnodes 0..A-1); the rest of the old tree stays, unreachable garbage."""
+    if is_absent(v_first_q[ROOT]):
+        return -1
+    child = q_child[child_slot(v_first_q[ROOT] + action, n_obs, observation)]
+    if is_absent(child) or is_absent(v_first_q[child]):
+        return -1
+    if not move:
+        return child
+    first = v_first_q[child]  # >= n_actions: the root's own action nodes are 0..A-1, no overlap
+    v_count[ROOT] = v_count[child]
+    v_size[ROOT] = v_size[child]
+    v_first_q[ROOT] = 0
+    for a in range(n_actions):
+        q_count[a] = q_count[first + a]
+        q_value[a] = q_value[first + a]
+        for o in range(n_obs):
+            q_child[child_slot(a, n_obs, o)] = q_child[child_slot(first + a, n_obs, o)]
+    return child
 
 
 @njit(cache=True)
@@ -162,8 +217,8 @@ def expand(model, v, s, v_first_q, q_count, q_value, q_child, sizes):
 
 
 @njit(cache=True)
-def _compact(root, n_actions, n_obs, v_count, v_first_q, q_count, q_value, q_child,
-             nv_count, nv_first_q, nq_count, nq_value, nq_child, sizes):  # fmt: skip
+def _compact(root, n_actions, n_obs, v_count, v_first_q, v_size, q_count, q_value, q_child,
+             nv_count, nv_first_q, nv_size, nq_count, nq_value, nq_child, sizes):  # fmt: skip
     """Copy the subtree under vnode `root` into the n* arrays (breadth first), `root` becoming ROOT."""
     queue = np.empty(sizes[N_VNODES], dtype=np.int64)  # old vnode ids in new-id order
     queue[ROOT] = root
@@ -175,6 +230,7 @@ def _compact(root, n_actions, n_obs, v_count, v_first_q, q_count, q_value, q_chi
         new = head
         head += 1
         nv_count[new] = v_count[old]
+        nv_size[new] = v_size[old]
         if is_absent(v_first_q[old]):
             nv_first_q[new] = UNEXPANDED
             continue
