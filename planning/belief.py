@@ -7,8 +7,10 @@ model:
 
     b'(t) ∝ b(t) · P(o | seen(p, t)),   P(1 | seen) = 1 - miss,  P(1 | not seen) = false positive.
 
-Only the columns seen from p get a different factor from the rest, so an update is one vector
-multiply over K plus a gather over the seen columns.
+Only the columns seen from p get a different factor from the rest, so an update is one pass over
+K plus a gather over the seen columns, then the sum and the division, all in one compiled call
+(`_bayes`; the update runs every real step, and a numpy call each for the product, the sum and
+the quotient cost more than the arithmetic).
 
 `ParticleBelief`: POMCP's unweighted particle belief over packed model states, updated by
 POMCP's rejection filter with reinvigoration (`update_particles`, compiled here like the engine:
@@ -56,7 +58,6 @@ class CategoricalBelief:
         self.probs = self.prior.copy()
         self.history: list[tuple[int, int]] = []
         self.recovered = False  # True once an update contradicted the detector model
-        self._scale: tuple | None = None  # (argument kinds, `_scale_columns`' compiled entry point)
 
     def likelihood(self, pose: int, observation: int, miss: float, false_positive: float) -> np.ndarray:
         """P(observation | target in each column) at `pose`, float64 (K,)."""
@@ -73,30 +74,22 @@ class CategoricalBelief:
         detector error rate raised to at least `recovery_error_probability`.
         """
         self.history.append((int(pose), int(observation)))
-        b = self._conditioned(self.probs, pose, observation)
-        total = b.sum()
-        if total > 1e-300:
-            self.probs = b / total
+        seen = self.visibility.seen_from(pose)
+        probs = self.probs
+        out = np.empty_like(probs)
+        fp = self.false_positive
+        unseen = fp if observation else 1.0 - fp
+        args = (probs, seen, float(unseen), float((1.0 - self.miss) if observation else self.miss), out)
+        kind = (array_kind(probs), array_kind(seen))
+        bayes = _BAYES.get(kind)
+        if bayes is None:  # the update runs every real step: `planning.entry`; the other arguments are floats
+            bayes = _BAYES[kind] = entry_point(_bayes, *args)
+        if bayes(*args) > 1e-300:
+            self.probs = out
             return False
         self.recovered = True
         self.probs = self._recompute(max(self.miss, self.recovery_error), max(self.false_positive, self.recovery_error))
         return True
-
-    def _conditioned(self, probs: np.ndarray, pose: int, observation: int) -> np.ndarray:
-        """``probs * likelihood(pose, observation, miss, false_positive)`` without building the
-        likelihood: the same products (a column outside the pose's view times the false-positive
-        term, a seen one times the detection term), so the same bits, in one compiled pass over the
-        columns plus one over the seen ones (the update runs every real step: `planning.entry`)."""
-        seen = self.visibility.seen_from(pose)
-        fp = self.false_positive
-        unseen = fp if observation else 1.0 - fp
-        out = np.empty_like(probs)
-        args = (probs, seen, float(unseen), float((1.0 - self.miss) if observation else self.miss), out)
-        kind = (array_kind(probs), array_kind(seen))
-        if self._scale is None or self._scale[0] != kind:
-            self._scale = (kind, entry_point(_scale_columns, *args))
-        self._scale[1](*args)
-        return out
 
     def _recompute(self, miss: float, false_positive: float) -> np.ndarray:
         log_b = np.log(np.maximum(self.prior, 1e-300))
@@ -114,13 +107,95 @@ class CategoricalBelief:
         return entropy(self.probs)
 
 
+#: `_bayes`' compiled entry points by the kinds of its array arguments (`planning.entry.array_kind`),
+#: shared by every belief of the process (resolving one costs ~0.2 ms, a belief per episode)
+_BAYES: dict = {}
+
+
 @njit(cache=True)
-def _scale_columns(probs, seen, unseen_factor, seen_factor, out):
-    """``out = probs * unseen_factor``, then ``out[seen] = probs[seen] * seen_factor``."""
+def _bayes(probs, seen, unseen_factor, seen_factor, out):
+    """Bayes' rule into `out`: ``out = probs * unseen_factor``, then ``out[seen] = probs[seen] *
+    seen_factor`` (the products ``probs * likelihood(...)`` gives, so the same bits), its sum
+    `total` as numpy's ``out.sum()`` computes it (`_pairwise_sum`), and, when ``total > 1e-300``,
+    ``out /= total`` (IEEE division, as numpy's). Returns `total` (at most 1e-300: `out` is left
+    unnormalised and the caller recovers)."""
     for i in range(probs.shape[0]):
         out[i] = probs[i] * unseen_factor
     for j in range(seen.shape[0]):
         out[seen[j]] = probs[seen[j]] * seen_factor
+    total = _pairwise_sum(out)
+    if total > 1e-300:
+        for i in range(out.shape[0]):
+            out[i] = out[i] / total
+    return total
+
+
+@njit(cache=True)
+def _pairwise_sum(a):
+    """The sum of float64 `a` grouped as numpy's pairwise summation of a contiguous array groups it
+    (numpy 2.x ``pairwise_sum``: a range of more than 128 is halved at a multiple of 8, the halves
+    summed first; a range of 8..128 in 8 interleaved accumulators), so the same bits as
+    ``a.sum()``: the posterior stays the one the numpy code computed (a test compares the two;
+    a plain loop rounds differently). The recursion runs on an explicit stack: numba's on-disk
+    cache loads a self-recursive function broken (it crashed here, numba 0.68)."""
+    n = a.shape[0]
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    # frames (lo, n, stage): stage 0 = sum the left half next, 1 = the right half, 2 = add them
+    f_lo = np.empty(130, dtype=np.int64)  # depth <= log2(n / 64) + 1 < 64 frames
+    f_n = np.empty(130, dtype=np.int64)
+    f_stage = np.empty(130, dtype=np.int64)
+    sums = np.empty(130, dtype=np.float64)  # partial sums of finished ranges, in order
+    f_lo[0], f_n[0], f_stage[0] = 0, n, 0
+    top = 1
+    n_sums = 0
+    while top > 0:
+        lo, m, stage = f_lo[top - 1], f_n[top - 1], f_stage[top - 1]
+        if m <= 128:
+            sums[n_sums] = _block_sum(a, lo, m)
+            n_sums += 1
+            top -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        if stage == 2:
+            sums[n_sums - 2] = sums[n_sums - 2] + sums[n_sums - 1]
+            n_sums -= 1
+            top -= 1
+            continue
+        f_stage[top - 1] = stage + 1
+        f_lo[top] = lo if stage == 0 else lo + half
+        f_n[top] = half if stage == 0 else m - half
+        f_stage[top] = 0
+        top += 1
+    return sums[0]
+
+
+@njit(cache=True, inline="always")
+def _block_sum(a, lo, n):
+    """numpy's sum of ``a[lo:lo + n]`` for 8 <= n <= 128: 8 interleaved accumulators, then the rest."""
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    end = lo + n - n % 8
+    i = lo + 8
+    while i < end:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < lo + n:
+        res += a[i]
+        i += 1
+    return res
 
 
 def _normalised_prior(prior: np.ndarray | None, k: int) -> np.ndarray:

@@ -236,16 +236,15 @@ class ActiveSearchPlanner:
         if self.particles is not None:
             cfg = self.config.belief
             n = cfg.n_particles
+            # Thin (fewer than n kept): the rest drawn afresh from the exact posterior (which knows
+            # the whole history, unlike a local perturbation of the survivors), in the same call.
             out, n_kept = self.model.filter_targets(
-                self.particles, self._pose, observation, n, cfg.rejection_tries_per_particle * n, self._rng_belief
-            )
+                self.particles, self._pose, observation, n, cfg.rejection_tries_per_particle * n, self._rng_belief,
+                refill=self.exact.probs,
+            )  # fmt: skip
             if n_kept == 0:
                 recovered = True
-            if n_kept < n:
-                # Thin: reinvigorate with fresh particles from the exact posterior (which knows
-                # the whole history, unlike a local perturbation of the survivors).
-                out[n_kept:] = sample_categorical(self.exact.probs, n - n_kept, self._rng_belief)
-                n_reinv = n - n_kept
+            n_reinv = n - n_kept
             self.particles = out
         if recovered:
             self.engine.reset()  # the tree's histories were built under the contradicted model

@@ -86,7 +86,6 @@ class SearchTree:
     def __init__(self, n_actions: int, n_obs: int):
         self.n_actions = n_actions
         self.n_obs = n_obs
-        self._kernels: tuple | None = None  # see `_entry_points`
         self._alloc(INITIAL_CAPACITY)
         self.reset()
 
@@ -165,15 +164,22 @@ class SearchTree:
         self._spare = old if cap == old[0].shape[0] else None
 
     def _entry_points(self) -> tuple:
-        """(`_promote`, `_compact`) compiled for this tree's argument types, which never change
-        (int64 C arrays, Python ints): resolved once per tree (`planning.entry`)."""
-        if self._kernels is None:
+        """(`_promote`, `_compact`) compiled for the tree's argument types: the arrays are always
+        the ones `_alloc` makes (int64 / float64, 1-D, C order), the rest ints and a bool, so one
+        pair serves every tree of the process (resolving it costs ~0.7 ms, a planner per episode
+        paid that on its first update: `planning.entry`)."""
+        global _KERNELS
+        if _KERNELS is None:
             arrs = self.arrays()[:-1]
-            self._kernels = (
+            _KERNELS = (
                 entry_point(_promote, 0, 0, True, self.n_actions, self.n_obs, *arrs),
                 entry_point(_compact, 0, self.n_actions, self.n_obs, *arrs, *self.arrays()),
             )
-        return self._kernels
+        return _KERNELS
+
+
+#: the process's compiled `_promote` and `_compact` (`SearchTree._entry_points`)
+_KERNELS: tuple | None = None
 
 
 @njit(cache=True)

@@ -109,7 +109,8 @@ class ActiveSearch(Model):
         use_bitset = n * words * 8 <= BITSET_MAX_BYTES
         self.bitset = _bitset(self.indptr, self.indices, n, words) if use_bitset else np.zeros(1, dtype=np.uint64)
         self.real_visited = np.zeros(n, dtype=np.uint8)
-        self._filter: tuple | None = None  # (particle array type, `_filter_targets`' compiled entry point)
+        self._rng: np.ndarray | None = None  # the last generator `filter_targets` drew from, and its address
+        self._rng_address: RawArray = 0
         self.reward_range = float(rewards.found_reward - min(rewards.step_reward, rewards.revisit_reward))
         own = self._own
         self.params = ActiveSearchParams(
@@ -135,6 +136,10 @@ class ActiveSearch(Model):
             sim_id=own(np.zeros(1, dtype=np.int64)),
         )
 
+        # what numba's type of `params` depends on (its fields' Python types; the checked mode is
+        # process-wide), so models of one process share `_filter_targets`' entry points
+        self._params_kind = tuple(type(v) for v in self.params)
+
     @classmethod
     def from_pose_graph(cls, pose_graph: PoseGraph, visibility: VisibilityCache, actions: tuple[str, ...], **kw) -> "ActiveSearch":
         return cls(pose_graph.transitions(actions), visibility, **kw)
@@ -154,16 +159,36 @@ class ActiveSearch(Model):
     def reset_history(self) -> None:
         self.real_visited[:] = 0
 
-    def filter_targets(self, targets: np.ndarray, pose: int, observation: int, n_out: int, max_tries: int, rng: np.ndarray) -> tuple[np.ndarray, int]:
+    def filter_targets(self, targets: np.ndarray, pose: int, observation: int, n_out: int, max_tries: int,
+                       rng: np.ndarray, refill: np.ndarray | None = None) -> tuple[np.ndarray, int]:  # fmt: skip
         """POMCP's rejection filter on target particles after `observation` at `pose`.
 
-        Returns (int64 (n_out,) particles, n_kept); only the first n_kept are meaningful.
+        `refill`: optional float64 (K,) non-negative weights (the exact posterior): the particles
+        the filter did not keep are then drawn from it, as `planning.rng.sample_categorical` draws
+        them (the same draws from `rng`), in the same compiled call.
+        Returns (int64 (n_out,) particles, n_kept); without `refill` only the first n_kept are
+        meaningful.
         """
-        args = (self.params, targets, int(pose), int(observation), int(n_out), int(max_tries), state_address(rng))
-        kind = array_kind(targets)
-        if self._filter is None or self._filter[0] != kind:
-            self._filter = (kind, entry_point(_filter_targets, *args))  # the other types are fixed for this model (`planning.entry`)
-        return self._filter[1](*args)
+        if refill is None:
+            refill = _NO_REFILL
+        if rng is not self._rng:  # an address stays valid while its array lives: keep both (`state_address` costs ~4 µs)
+            self._rng, self._rng_address = rng, state_address(rng)
+        args = (self.params, targets, int(pose), int(observation), int(n_out), int(max_tries), refill, self._rng_address)
+        kind = (self._params_kind, array_kind(targets), array_kind(refill))
+        f = _FILTERS.get(kind)
+        if f is None:  # the other arguments are ints (`planning.entry`)
+            f = _FILTERS[kind] = entry_point(_filter_targets, *args)
+        out, n_kept = f(*args)
+        if n_kept < 0:
+            raise ValueError("sample_categorical needs weights with a positive sum")
+        return out, n_kept
+
+
+#: `refill` of a filter that leaves the rejected particles unfilled
+_NO_REFILL = np.zeros(0, dtype=np.float64)
+#: `_filter_targets`' compiled entry points by argument kinds, shared by the models of the process
+#: (resolving one costs ~0.3 ms, and the planner makes a model per episode: `planning.entry`)
+_FILTERS: dict = {}
 
 
 @njit(cache=True, inline="always")
@@ -282,7 +307,9 @@ def avs_consistent(m, s, a, o, rng):
 
 
 @njit(cache=True)
-def _filter_targets(m, targets, pose, observation, n_out, max_tries, rng):
+def _filter_targets(m, targets, pose, observation, n_out, max_tries, refill, rng):
+    """The rejection filter, then (with a non-empty `refill`) the rest drawn from `refill` as
+    `planning.rng._sample_cdf` draws (n_kept -1 when `refill` sums to zero: nothing drawn)."""
     out = np.empty(n_out, dtype=np.int64)
     n = 0
     tries = 0
@@ -292,6 +319,14 @@ def _filter_targets(m, targets, pose, observation, n_out, max_tries, rng):
         if _detect(m, sees(m, pose, t), rng) == observation:
             out[n] = t
             n += 1
+    if refill.shape[0] == 0 or n == n_out:
+        return out, n
+    cdf = np.cumsum(refill)  # sequential, as numpy's: the same bits
+    last = cdf.shape[0] - 1
+    if not cdf[last] > 0:
+        return out, -1
+    for i in range(n, n_out):
+        out[i] = min(np.searchsorted(cdf, uniform(rng) * cdf[last], side="right"), last)
     return out, n
 
 
