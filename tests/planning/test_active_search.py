@@ -308,3 +308,34 @@ def test_bitset_and_binary_search_agree_with_the_cache(small_scene, monkeypatch)
     assert fast.params.use_bitset and not slow.params.use_bitset
     for m in (fast, slow):
         np.testing.assert_array_equal(_sees_all(m.params, vis.n_poses, vis.n_candidates), dense)
+
+
+def test_exact_update_sums_as_numpy_does():
+    # the compiled Bayes update replicates numpy's pairwise summation, so the posterior keeps the
+    # bits the numpy code gave (planner runs stay byte-identical)
+    from planning.belief import _pairwise_sum
+
+    rng = np.random.default_rng(0)
+    for n in [*range(0, 300), 1000, 5342, 8192, 8193, 100_003]:
+        for a in (rng.random(n), rng.random(n) * 10.0 ** rng.integers(-30, 5, n)):
+            assert _pairwise_sum(a) == a.sum(), n
+
+
+def test_filter_refill_draws_as_sample_categorical():
+    from planning.models.active_search import ActiveSearch
+    from planning.rng import make_rng, sample_categorical
+
+    rng = np.random.default_rng(1)
+    dense = rng.random((5, 40)) < 0.5
+    vis = VisibilityCache.from_dense(np.arange(40), dense)
+    model = ActiveSearch(np.zeros((5, 1), dtype=np.int32), vis)
+    targets = rng.integers(0, 40, 64)
+    weights = rng.random(40)
+    for obs in (0, 1):
+        g1, g2 = make_rng(3), make_rng(3)
+        out, kept = model.filter_targets(targets, 2, obs, 64, 80, g1, refill=weights)
+        ref, kept2 = model.filter_targets(targets, 2, obs, 64, 80, g2)
+        assert kept == kept2 < 64
+        ref[kept2:] = sample_categorical(weights, 64 - kept2, g2)
+        np.testing.assert_array_equal(out, ref)
+        np.testing.assert_array_equal(g1, g2)
