@@ -19,7 +19,7 @@ hashes the *content* that produced the outcome, never a path or a name:
   for an outside policy (`pipelines.methods.outside`) also the sha256 of its agent's module file
   (``method_source``);
 - the target, start image, method, move budget and seed;
-- the resolved configs (planner, success-set rule, docking), so ``--set`` of a default value is the
+- the resolved configs (planner, success-set rule, docking, evidence), so ``--set`` of a default value is the
   same episode and a changed default is not;
 - `RESULTS_VERSION`, bumped whenever the toolkit's code changes an episode's outcome for the same
   inputs on purpose.
@@ -46,8 +46,10 @@ from pipelines.episode.registry import method as registered_method
 from pipelines.episode.settings import EpisodeSettings
 from pipelines.episode.spec import EpisodeSpec
 
-#: Version of the episode semantics: bump it when a code change alters outcomes for the same inputs.
-RESULTS_VERSION = 1
+#: Version of the episode semantics: bump it when a code change alters outcomes for the same inputs
+#: (2: the evidence rule, issue 21: a noisy detector's model in the planner, revisits that observe
+#: nothing new in its simulations).
+RESULTS_VERSION = 2
 #: The bundle files an episode reads.
 EPISODE_FILES = (FILES["posegraph"], FILES["cameras"], FILES["grid"], FILES["visibility"])
 #: The stages whose inputs an episode depends on beyond the files (scene metadata, depth frames).
