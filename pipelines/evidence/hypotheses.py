@@ -189,6 +189,12 @@ class Hypotheses:
         (detection, hypothesis) pairs within the probe's radius first, each hypothesis taking at most
         one detection of the frame (its boxes are different objects); a detection left over opens a
         new hypothesis."""
+        if self.model.certain and probes:
+            # a detector that never fires falsely reports one object, the target: every detection is
+            # its, and the estimates that disagree are localisation error, which its one localiser
+            # (fed every bearing) resolves, as the paper's rule does
+            opened = [] if self.items else [self.open(probes[0].xyz_m, probes[0].bearing_only)]
+            return [self.items[0]] * len(probes), opened
         pairs = sorted((self.distance_m(h, p, max_range_m), i, h.id) for i, p in enumerate(probes) for h in self.items)
         out: list[Hypothesis | None] = [None] * len(probes)
         taken: set[int] = set()

@@ -37,7 +37,9 @@ and elsewhere ``agree`` as above and ``silent`` m_e against 1 - q. q is exact fo
 ``noisy:model=per-box`` (there f = 1 - (1 - Q)^n per frame), the mean for the counts model and the
 best guess for a calibrated detector, whose false positives nobody has tied to objects. A detector
 with f = 0 (``gt``, an uncalibrated one) makes a detection certain: q is then
-`MIN_PLACE_FALSE_POSITIVE`, and the rule is the paper's. c is the detector model's
+`MIN_PLACE_FALSE_POSITIVE`: every detection is then the target's (one hypothesis, localised from
+all of them, as the paper's rule does), and the rule differs from the paper's only where a
+destination's frame does not show it. c is the detector model's
 ``contradiction_likelihood`` where it has one, else measured on the scene's annotations
 (`contradiction_likelihood`).
 """
@@ -112,6 +114,11 @@ class EvidenceModel:
         if c is None:
             c = contradiction_likelihood(scene, target_ids)
         return cls(detector_model.miss_probability, config.view_miss_probability, max(q, MIN_PLACE_FALSE_POSITIVE), float(c))
+
+    @property
+    def certain(self) -> bool:
+        """Whether a detection is certain (the detector declares no false positives: q at its floor)."""
+        return self.place_false_positive <= MIN_PLACE_FALSE_POSITIVE
 
     @property
     def silent_given_true(self) -> float:

@@ -63,6 +63,8 @@ class EvidenceSearchThenDock(SearchThenDock):
         self._detect_others = getattr(ctx.detector, "detect_others", None)
         self._move: int | None = None  # the move that led to the frame perceive is given next
         self._visited: set[int] = set()
+        det = ctx.planner.detector
+        self._deterministic = det.miss_probability == 0 and det.false_positive_probability == 0
 
     # -- what a frame says --------------------------------------------------------------------------
     def perceive(self, step: int, pose: int, image: str, detections: list[Detection]) -> np.ndarray | None:
@@ -73,7 +75,10 @@ class EvidenceSearchThenDock(SearchThenDock):
         if self._move is None:
             self.planner.observe(unexplained)
         else:
-            self.planner.update(self._move, pose, unexplained, condition=pose not in self._visited)
+            # a frame seen before adds nothing; under the deterministic model conditioning on it
+            # again is a no-op, and is kept so that the search is the paper's move for move
+            again = pose in self._visited and not self._deterministic
+            self.planner.update(self._move, pose, unexplained, condition=not again)
         self._visited.add(pose)
         self._agreeing = {h.id for h in backed}
         for h in opened:  # what the frames before this one said of the new place

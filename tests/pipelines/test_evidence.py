@@ -145,3 +145,13 @@ def test_the_values_its_decisions_compare():
     assert out.search_value == pytest.approx(0.4 * 0.7 * 0.5 - 0.05)  # half the rest seen in the moves left
     late = Outlook(moves_left=2, p_elsewhere=0.4, effective_unexplored_cells=200, cells_per_move=2.0, move_cost=0.001, miss=0.0, view_miss=0.3)
     assert late.search_value < dock_value(0.3, 0.7, 2, 0.001)  # the budget's end makes a weak hypothesis the better bet
+
+
+def test_a_certain_detector_reports_one_object():
+    """With no false positives declared, every detection is the target's: one hypothesis, however
+    far apart the single-view estimates lie (its localiser resolves them, as the paper's rule does)."""
+    certain = EvidenceModel(miss=0.5, view_miss=0.3, place_false_positive=MIN_PLACE_FALSE_POSITIVE, contradiction=0.1)
+    hyps = _hypotheses(model=certain)
+    first, opened = hyps.assign([_probe(2.0, 0.0)], 8.0)
+    second, again = hyps.assign([_probe(5.0, 5.0)], 8.0)
+    assert first == second and len(opened) == 1 and not again and len(hyps.items) == 1
