@@ -59,33 +59,27 @@ class DestinationConfig:
     vertical_margin_rad: float = 0.0
     """The target point must lie this far inside the vertical field of view, radians. With 0, the
     localised point (the object's nearest surface point) just in view: the closest such pose
-    gives the largest box (on the tiny synthetic scene it lands in AVDB's destination set from
-    every detecting frame; 2 degrees already loses some)."""
+    gives the largest box."""
     replan_min_shift_m: float = 0.2
-    """With replanning, a new localisation closer than this to the plan's target keeps the plan,
-    metres: views from successive poses localise the same object a few centimetres apart, and
-    re-picking the destination for each would make the agent oscillate between neighbours. With
-    Kinect-like depth and COLMAP-like poses the first estimate is often 0.2-0.3 m off; 0.3 kept
-    those plans (synthetic kinect scenes, seeds 0-2: SR +0.02 on easy, +0.05 on hard, medium
-    unchanged; ideal-sensor scenes identical at 0.2 and 0.3)."""
+    """With replanning, a new single-view localisation closer than this to the plan's target keeps
+    the plan, metres: the spread of single-view estimates of one object (a few centimetres with
+    exact depth, 0.2-0.3 m with Kinect-like depth and COLMAP-like poses), below which re-picking
+    the destination would make the agent oscillate between neighbours."""
     same_spot_m: float = 0.02
     """The views of one position (`PoseGraph.position_id`) whose camera centres all lie within
-    this of their mean are one spot, ranked by the mean's distance, metres. COLMAP-like pose
-    noise moves them millimetres apart (`mapping.synthetic.pose_noise`), and ranked by their own
-    centres a view turned 19 degrees away beat the one facing the target 3 mm farther
-    (single-detection docking on the easy kinect scene: 0.70 of boxes in the success set, 0.85
-    ranked by the spot). Real AVD's views of a spot are about 6 cm apart (the camera is off the
-    turning axis), so there the nearer view is nearer: ranked by the mean for every position,
-    POMP's SR on Home_003_2 (EAT, default success set) fell from 0.55 to 0.06."""
+    this of their mean are one spot, ranked by the mean's distance, metres: the pose error of
+    one turning robot (COLMAP-like noise moves its views millimetres apart,
+    `mapping.synthetic.pose_noise`), far below the 6 cm by which real AVD's camera, off the
+    turning axis, really moves between headings (there the nearer view is nearer)."""
     replan_closer_m: float = 0.15
     """With a fused target point (`docking.docker.Docker.on_detection`), a new destination pick
     replaces the plan's only when that qualifies by a worse rule or lies at least this much
     farther from the point, metres (half of AVD's 0.3 m position lattice)."""
     keep_vertical_slack_rad: float = math.radians(1.0)
     """With a fused target point, the plan's destination is held to a vertical field-of-view test
-    this much wider than a new pick's, radians: a floor object's success-set views show it on
-    their bottom rows, and a point 2 cm nearer or lower drops them by a fraction of a degree
-    (1 degree is 3 cm of height at 1.7 m; 2 degrees moved the synthetic presets' SR by one episode at most)."""
+    this much wider than a new pick's, radians: the elevation error of a fused depth estimate (a
+    floor object's success-set views show it on their bottom rows, and 1 degree is 3 cm of height
+    at 1.7 m, the spread of fused readings of one object)."""
     view_check_radius_m: float = 2.5
     """Poses within this distance of the target point are checked against their depth frames
     (when the episode supplies a view check), metres."""
