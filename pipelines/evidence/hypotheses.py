@@ -135,17 +135,19 @@ class Hypotheses:
 
     def posteriors(self) -> tuple[np.ndarray, float]:
         """(P(h | views) per hypothesis, P(elsewhere | views)), probabilities summing to 1."""
+        post, p_else, _ = self.belief()
+        return post, p_else
+
+    def belief(self) -> tuple[np.ndarray, float, float]:
+        """`posteriors`, and E N: the effective unexplored cells outside every hypothesis (a cell
+        silent from k positions counts m_e^k), cells."""
         logs, log_e, _ = self.log_weights()
         top = max([log_e, *logs.tolist()])
         w = np.exp(logs - top)
         e = math.exp(log_e - top) if math.isfinite(log_e) else 0.0
         z = float(w.sum()) + e
-        return w / z, e / z
-
-    def unseen_outside(self) -> int:
-        """Candidate cells outside every hypothesis that no frame has viewed yet, count."""
-        _, _, outside = self.log_weights()
-        return int(np.count_nonzero(outside & ~self.seen))
+        cells = math.exp(log_e) * self._cell_xy.shape[0] if math.isfinite(log_e) else 0.0
+        return w / z, e / z, cells
 
     # -- what a position's views say ---------------------------------------------------------------
     def record(self, h: Hypothesis, pose: int, outcome: str) -> None:

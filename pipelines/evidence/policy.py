@@ -174,11 +174,8 @@ class EvidenceSearchThenDock(SearchThenDock):
     # -- decisions ----------------------------------------------------------------------------------
     def outlook(self) -> Outlook:
         """The search's prospects now (`pipelines.evidence.value.Outlook`)."""
-        _, p_else = self.hypotheses.posteriors()
-        _, log_e, _ = self.hypotheses.log_weights()
-        n = self.hypotheses.seen.shape[0]
-        return Outlook(moves_left=self.ctx.spec.max_steps - self._step, p_elsewhere=p_else,
-                       effective_unexplored_cells=float(np.exp(log_e)) * n if np.isfinite(log_e) else 0.0,
+        _, p_else, cells = self.hypotheses.belief()
+        return Outlook(moves_left=self.ctx.spec.max_steps - self._step, p_elsewhere=p_else, effective_unexplored_cells=cells,
                        cells_per_move=float(np.count_nonzero(self.hypotheses.seen)) / max(self._step, 1),
                        move_cost=self.move_cost, miss=self.model.miss, view_miss=self.model.view_miss)  # fmt: skip
 
@@ -194,8 +191,10 @@ class EvidenceSearchThenDock(SearchThenDock):
         """Dock toward the best hypothesis while that is worth more than searching on (a new plan
         when it changes, a re-plan when a new view refined it); its estimate when (re-)planned."""
         h, p = self._best()
+        if h is None:
+            return self._give_up(None)
         search = self.outlook().search_value
-        if h is None or p * self._shows[h.id] < search:
+        if p * self._shows[h.id] < search:
             return self._give_up(f"gave up {self._committed.id}" if self._committed is not None else None)
         if h is not self._committed:
             docker = self.new_docker(frozenset(h.tried))

@@ -90,7 +90,7 @@ def test_the_posterior_matches_a_hand_computation():
     post, p_else = hyps.posteriors()
     assert post[0] == pytest.approx(math.exp(log_h) / (math.exp(log_h) + e))
     assert p_else == pytest.approx(1 - post[0])
-    assert hyps.unseen_outside() == 2
+    assert hyps.belief()[2] == pytest.approx(me + 2)  # the effective unexplored cells, E N
     assert hyps.summary(h, post[0])["positions"] == {"agree": 1, "contradict": 0, "silent": 1}
 
 
