@@ -61,6 +61,7 @@ class EvidenceSearchThenDock(SearchThenDock):
         self._max_range_m = float(b.visibility_range_m[1])
         # the detector's report of a frame's other objects, where it has one
         self._detect_others = getattr(ctx.detector, "detect_others", None)
+        self._others: dict[str, list[tuple[Probe | None, object]]] = {}  # `_other_objects`, per frame
         self._move: int | None = None  # the move that led to the frame perceive is given next
         self._visited: set[int] = set()
         det = ctx.planner.detector
@@ -137,11 +138,17 @@ class EvidenceSearchThenDock(SearchThenDock):
             return
         if h.checkable:
             u = self._column(h, T)
-            others = self._detect_others(image, self.ctx.target_ids)
-            if any(self._covers(h, self._probe(image, T, d.box), d.box, u) for d in others):
+            if any(self._covers(h, probe, box, u) for probe, box in self._other_objects(image, T)):
                 self.hypotheses.record(h, pose, "contradict")
                 return
         self.hypotheses.record(h, pose, "silent")
+
+    def _other_objects(self, image: str, T: np.ndarray) -> list[tuple[Probe | None, object]]:
+        """The frame's boxes of other instances (the detector's `detect_others`), each with its
+        single-view `Probe` (None where it does not localise); once per frame (AVD's frames are fixed)."""
+        if image not in self._others:
+            self._others[image] = [(self._probe(image, T, d.box), d.box) for d in self._detect_others(image, self.ctx.target_ids)]
+        return self._others[image]
 
     def _column(self, h: Hypothesis, T: np.ndarray) -> float | None:
         """The image column h projects to in a camera at `T`, pixels; None when h is behind it."""
