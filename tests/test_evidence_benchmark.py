@@ -38,3 +38,15 @@ def test_it_prints_the_table_and_a_json_line_for_a_given_set(tiny_bundle, tmp_pa
     assert [r["rule"] for r in data["rows"]] == ["rule", "declared ×2"] and data["rows"][1]["fp80"]["episodes"] == 1
     assert "--detector noisy:declare=2" in res.stderr
     assert "--set success_rule.max_centre_offset=0.5" in res.stderr and "--set evidence.enabled=false" in res.stderr
+
+
+def test_the_view_miss_measurement_runs_on_a_bundle_and_refuses_a_folder_that_is_none(tiny_bundle, tmp_path):
+    script = ROOT / "benchmarks" / "view_miss.py"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    res = subprocess.run([sys.executable, str(script), str(tiny_bundle), "--frames-per-target", "2"], capture_output=True, text=True,
+                         env=env, cwd=tmp_path, timeout=600)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    pooled = json.loads(res.stdout.strip().splitlines()[-1])["rows"][-1]
+    assert pooled["scene"] == "pooled" and pooled["trials"] > 0 and 0.0 <= pooled["g"] <= 1.0
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert bad.returncode != 0 and "not a map bundle" in bad.stderr
