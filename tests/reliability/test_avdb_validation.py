@@ -15,7 +15,6 @@ from common.errors import ConfigError, DataError, PompError
 from pipelines.cli.data import command as data_command
 from pipelines.cli.eval import command as eval_command
 from pipelines.cli.run import command as run_command
-from pipelines.mapbuild.orchestrator import build_map
 from tests.reliability.hostile import exact_one_line_error as _one_line_error
 
 
@@ -30,12 +29,6 @@ def scene(tiny_scene, tmp_path) -> Path:
     out = tmp_path / "Tiny_1"  # not "scene": an EAT list's header names its first column so
     shutil.copytree(tiny_scene, out)
     return out
-
-
-@pytest.fixture()
-def bundle(scene, tmp_path) -> Path:
-    build_map(scene, tmp_path / "bundle", source="posegraph", rrd=False)
-    return tmp_path / "bundle"
 
 
 def _avdb(scene: Path, name: str) -> Path:

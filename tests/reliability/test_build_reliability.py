@@ -60,98 +60,84 @@ def _leftovers(d: Path) -> list[str]:
     return [p.name for p in d.rglob("*") if p.name.startswith(".tmp-") or ".partial-" in p.name]
 
 
-@pytest.fixture()
-def scene(tiny_scene, tmp_path) -> Path:
-    """A private copy of the session's tiny scene (the probes edit it)."""
-    out = tmp_path / "scene"
-    shutil.copytree(tiny_scene, out)
-    return out
-
-
-@pytest.fixture()
-def pg_bundle(scene, tmp_path) -> Path:
-    """The pose-graph bundle of `scene` (fast to build)."""
-    build_map(scene, tmp_path / "bundle", source="posegraph", rrd=False)
-    return tmp_path / "bundle"
-
 
 # -- A. a bundle is checked against its scene ------------------------------------------------------
 
 
-def test_edited_scene_is_refused_touched_scene_loads(scene, pg_bundle, monkeypatch) -> None:
+def test_edited_scene_is_refused_touched_scene_loads(scene, bundle, monkeypatch) -> None:
     calls = _count_hashes(monkeypatch)
-    load_bundle(pg_bundle)
+    load_bundle(bundle)
     assert not [c for c in calls if c in ("annotations.json", "image_structs.mat")], calls  # sizes and mtimes matched: nothing hashed
     ann = scene / "annotations.json"
     st = ann.stat()
     os.utime(ann, ns=(st.st_atime_ns, st.st_mtime_ns + 5_000_000_000))  # touched, same bytes
     calls.clear()
-    assert load_bundle(pg_bundle).scene_warning is None
+    assert load_bundle(bundle).scene_warning is None
     assert calls.count("annotations.json") == 1 and "image_structs.mat" not in calls  # only the touched file was hashed
     data = json.loads(ann.read_text())
     boxed = next(name for name in sorted(data) if data[name]["bounding_boxes"])
     data[boxed]["bounding_boxes"] = []  # an annotator's edit after the build
     ann.write_text(json.dumps(data))
     with pytest.raises(BundleError, match=r"scene file annotations.json changed since the build .*rebuild with pomp-build-map") as exc:
-        load_bundle(pg_bundle)
-    assert "\n" not in str(exc.value) and str(pg_bundle) in str(exc.value) and str(scene.resolve()) in str(exc.value)
+        load_bundle(bundle)
+    assert "\n" not in str(exc.value) and str(bundle) in str(exc.value) and str(scene.resolve()) in str(exc.value)
     with pytest.warns(StaleSceneWarning, match="annotations.json changed"):
-        stale = load_bundle(pg_bundle, allow_stale_scene=True)
+        stale = load_bundle(bundle, allow_stale_scene=True)
     assert "annotations.json" in (stale.scene_warning or "")
-    assert load_bundle(pg_bundle, check_scene=False).scene_warning is None
-    r = build_map(scene, pg_bundle, source="posegraph", rrd=False)  # the fix: rebuild
+    assert load_bundle(bundle, check_scene=False).scene_warning is None
+    r = build_map(scene, bundle, source="posegraph", rrd=False)  # the fix: rebuild
     assert not next(s for s in r.stages if s.name == "ingest").skipped
-    assert load_bundle(pg_bundle).scene_warning is None
+    assert load_bundle(bundle).scene_warning is None
 
 
 @pytest.mark.parametrize("change", ["removed", "added"])
-def test_scene_file_removed_or_added_is_refused(scene, pg_bundle, change) -> None:
+def test_scene_file_removed_or_added_is_refused(scene, bundle, change) -> None:
     if change == "removed":
         (scene / "present_instance_names.txt").unlink()
         match = "present_instance_names.txt is gone since the build"
     else:
         (scene / "cameras.txt").rename(scene / "cameras.bak")
-        build_map(scene, pg_bundle, source="posegraph", rrd=False)
+        build_map(scene, bundle, source="posegraph", rrd=False)
         (scene / "cameras.bak").rename(scene / "cameras.txt")
         match = "cameras.txt appeared since the build"
     with pytest.raises(BundleError, match=match):
-        load_bundle(pg_bundle)
+        load_bundle(bundle)
 
 
-def test_scene_folder_gone_is_refused_unless_unchecked(scene, pg_bundle) -> None:
+def test_scene_folder_gone_is_refused_unless_unchecked(scene, bundle) -> None:
     scene.rename(scene.with_name("moved"))
     with pytest.raises(BundleError, match=r"scene folder it was built from \(.*\) is gone") as exc:
-        load_bundle(pg_bundle)
+        load_bundle(bundle)
     assert "\n" not in str(exc.value)
-    assert load_bundle(pg_bundle, check_scene=False).pose_graph.n_poses > 0
+    assert load_bundle(bundle, check_scene=False).pose_graph.n_poses > 0
     with pytest.warns(StaleSceneWarning):
-        load_bundle(pg_bundle, allow_stale_scene=True)
+        load_bundle(bundle, allow_stale_scene=True)
 
 
-def test_bundle_built_before_the_check_loads_and_is_refreshed_without_rerunning(scene, pg_bundle, monkeypatch) -> None:
-    m = json.loads((pg_bundle / "manifest.json").read_text())
+def test_bundle_built_before_the_check_loads_and_is_refreshed_without_rerunning(scene, bundle, monkeypatch) -> None:
+    m = json.loads((bundle / "manifest.json").read_text())
     del m["scene"]["files"]  # what bundles built before the scene check hold
-    (pg_bundle / "manifest.json").write_text(json.dumps(m))
-    outputs = {f: _sha(pg_bundle / f) for f in OUTPUTS}
+    (bundle / "manifest.json").write_text(json.dumps(m))
+    outputs = {f: _sha(bundle / f) for f in OUTPUTS}
     calls = _count_hashes(monkeypatch)
-    load_bundle(pg_bundle)  # falls back to hashing every metadata file
+    load_bundle(bundle)  # falls back to hashing every metadata file
     assert {"annotations.json", "image_structs.mat", "instance_id_map.txt"} <= set(calls)
-    r = build_map(scene, pg_bundle, source="posegraph", rrd=False)
+    r = build_map(scene, bundle, source="posegraph", rrd=False)
     assert all(s.skipped for s in r.stages) and r.written, r.table()
-    assert "files" in json.loads((pg_bundle / "manifest.json").read_text())["scene"]  # refreshed
-    assert {f: _sha(pg_bundle / f) for f in OUTPUTS} == outputs
+    assert "files" in json.loads((bundle / "manifest.json").read_text())["scene"]  # refreshed
+    assert {f: _sha(bundle / f) for f in OUTPUTS} == outputs
 
 
-def test_another_scenes_bundle_is_refused_without_force(scene, pg_bundle, tmp_path) -> None:
+def test_another_scenes_bundle_is_refused_without_force(scene, bundle, tmp_path) -> None:
     other = tmp_path / "other_scene"
     shutil.copytree(scene, other)
-    before = _snapshot(pg_bundle)
-    line = _one_line_error(_build(str(other), "-o", str(pg_bundle), "--source", "posegraph", "--no-rrd"))
+    before = _snapshot(bundle)
+    line = _one_line_error(_build(str(other), "-o", str(bundle), "--source", "posegraph", "--no-rrd"))
     assert "'scene'" in line and "'other_scene'" in line and "--force" in line
-    assert _snapshot(pg_bundle) == before
-    res = _build(str(other), "-o", str(pg_bundle), "--source", "posegraph", "--no-rrd", "--force")
+    assert _snapshot(bundle) == before
+    res = _build(str(other), "-o", str(bundle), "--source", "posegraph", "--no-rrd", "--force")
     assert res.exit_code == 0, res.output
-    assert load_bundle(pg_bundle).scene_dir == other.resolve()
+    assert load_bundle(bundle).scene_dir == other.resolve()
 
 
 # -- B. no config value can take the machine down --------------------------------------------------
@@ -324,20 +310,20 @@ def test_rebuild_of_an_up_to_date_read_only_bundle_writes_nothing(scene, tmp_pat
 
 
 @pytest.mark.parametrize("case", ["touched scene", "bundle from before the scene check"])
-def test_rebuild_of_a_read_only_bundle_whose_only_news_are_file_stats(scene, pg_bundle, monkeypatch, case) -> None:
+def test_rebuild_of_a_read_only_bundle_whose_only_news_are_file_stats(scene, bundle, monkeypatch, case) -> None:
     if case == "touched scene":
         ann = scene / "annotations.json"
         os.utime(ann, ns=(ann.stat().st_atime_ns, ann.stat().st_mtime_ns + 7_000_000_000))
     else:
-        m = json.loads((pg_bundle / "manifest.json").read_text())
+        m = json.loads((bundle / "manifest.json").read_text())
         del m["scene"]["files"]
-        (pg_bundle / "manifest.json").write_text(json.dumps(m))
-    before = _snapshot(pg_bundle)
-    _read_only(monkeypatch, pg_bundle)
-    res = _build(str(scene), "-o", str(pg_bundle), "--source", "posegraph", "--no-rrd")
+        (bundle / "manifest.json").write_text(json.dumps(m))
+    before = _snapshot(bundle)
+    _read_only(monkeypatch, bundle)
+    res = _build(str(scene), "-o", str(bundle), "--source", "posegraph", "--no-rrd")
     monkeypatch.undo()
     assert res.exit_code == 0 and "nothing written" in res.output, res.output
-    assert _snapshot(pg_bundle) == before and load_bundle(pg_bundle).scene_warning is None
+    assert _snapshot(bundle) == before and load_bundle(bundle).scene_warning is None
 
 
 def _mount_read_only(src: Path, dst: Path) -> bool:

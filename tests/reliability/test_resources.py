@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from pipelines.cli.eval import command as eval_command
 from pipelines.cli.make_scene import command as make_scene_command

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -37,19 +36,6 @@ def _eval(bundle: Path, out: Path, *extra: str):
     args = [str(bundle), "--protocol", "avdb", "--episodes", "2", "--workers", "1", "--methods", "pomp,random", "--no-progress",
             "--no-rrd", "-o", str(out), *extra]  # fmt: skip
     return CliRunner().invoke(eval_command, args)
-
-
-@pytest.fixture()
-def scene(tiny_scene, tmp_path) -> Path:
-    out = tmp_path / "scene"
-    shutil.copytree(tiny_scene, out)
-    return out
-
-
-@pytest.fixture()
-def bundle(scene, tmp_path) -> Path:
-    build_map(scene, tmp_path / "bundle", source="posegraph", rrd=False)
-    return tmp_path / "bundle"
 
 
 def _scale_depth(path: Path, factor: float) -> None:

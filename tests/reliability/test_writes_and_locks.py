@@ -23,7 +23,7 @@ from pipelines.cli.eval import command as eval_command
 from pipelines.cli.make_scene import command as make_scene_command
 from pipelines.cli.run import command as run_command
 from tests.avd_fixtures import starts_by_name
-from tests.reliability.hostile import ROOT, child_env, cli_error, cli_ok, command_line, leftovers, one_line_error
+from tests.reliability.hostile import ROOT, child_env, cli_error, cli_ok, command_line, leftovers
 
 
 def _tree(d: Path) -> dict[str, tuple[int, int]]:
