@@ -73,3 +73,23 @@ class Policy(Protocol):
 
     @property
     def docker(self) -> "Docker | None": ...
+
+
+class WithoutBelief:
+    """The parts of `Policy` a method without a belief, evidence or docking shares (the random
+    walk, an outside agent): the next frame reaches it through `perceive`, so a move needs no
+    update."""
+
+    docker = None
+
+    def after_move(self, action: int, next_pose: int, next_observation: Callable[[], int]) -> None:
+        pass
+
+    def belief(self) -> None:
+        return None
+
+    def belief_entropy(self) -> None:
+        return None
+
+    def evidence(self) -> None:
+        return None

@@ -45,7 +45,7 @@ from pipelines.env.observation import ACTIONS, STOP, ObservationConfig, Observer
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
 from pipelines.episode.policy import STOP as STOP_DECISION
-from pipelines.episode.policy import Decision
+from pipelines.episode.policy import Decision, WithoutBelief
 from pipelines.episode.registry import Method, methods, set_address_loader
 from pipelines.episode.stepper import Frame
 
@@ -116,11 +116,9 @@ def _policy_factory(name: str, factory: Callable[..., Any], config: ObservationC
     return make_policy
 
 
-class OutsidePolicy:
+class OutsidePolicy(WithoutBelief):
     """An outside agent in the `pipelines.episode.policy.Policy` interface: each frame becomes the
     environment's observation (`pipelines.env.observation.Observer`), each answer a move."""
-
-    docker = None
 
     def __init__(self, ctx: EpisodeContext, name: str, agent: Any, config: ObservationConfig) -> None:
         for attr in ("reset", "act"):
@@ -155,18 +153,6 @@ class OutsidePolicy:
         if action == STOP:
             return STOP_DECISION
         return Decision(move_index(self.ctx, action), planning_seconds=seconds)
-
-    def after_move(self, action: int, next_pose: int, next_observation: Callable[[], int]) -> None:
-        pass  # the next frame reaches the agent through perceive
-
-    def belief(self) -> None:
-        return None
-
-    def belief_entropy(self) -> None:
-        return None
-
-    def evidence(self) -> None:
-        return None
 
 
 set_address_loader(outside_method)

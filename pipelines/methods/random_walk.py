@@ -5,20 +5,16 @@ random walk."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from pipelines.episode.context import EpisodeContext
 from pipelines.episode.detectors import Detection
-from pipelines.episode.policy import STOP, Decision
+from pipelines.episode.policy import STOP, Decision, WithoutBelief
 from pipelines.episode.registry import Method, register
 
 
-class RandomWalk:
+class RandomWalk(WithoutBelief):
     """AVD's random baseline, stopping on the success set (see the module)."""
-
-    docker = None
 
     def __init__(self, ctx: EpisodeContext) -> None:
         self.ctx = ctx
@@ -36,18 +32,6 @@ class RandomWalk:
         # AVD's random baseline samples every action uniformly; a blocked one leaves the agent
         # where it is and still counts as a move.
         return Decision(int(self.rng.integers(len(self.ctx.actions))))
-
-    def after_move(self, action: int, next_pose: int, next_observation: Callable[[], int]) -> None:
-        pass
-
-    def belief(self) -> None:
-        return None
-
-    def belief_entropy(self) -> None:
-        return None
-
-    def evidence(self) -> None:
-        return None
 
 
 register(Method("random", "Random walk", (120, 120, 120), settings=(), make_policy=RandomWalk, order=0))
