@@ -17,7 +17,7 @@ from mapping.bundle import MapBundle, load_bundle
 from common.errors import DataError
 from mapping.posegraph import POMP_ACTIONS
 from pipelines.avdb.success_set import ShortestPaths, SuccessRuleConfig, shortest_paths, success_images
-from pipelines.episode.detectors import Detector, detector_model, parse_detector, planner_detector_config
+from pipelines.episode.detectors import Detector, detector_model, parse_detector, planning_model
 from pipelines.episode.spec import EpisodeSpec
 from pipelines.episode.targets import resolve_target
 from pipelines.evidence.config import EvidenceConfig
@@ -62,14 +62,6 @@ def bundle_and_scene(bundle_dir: str | Path) -> tuple[MapBundle, AvdScene]:
     """A bundle and the scene it was built from (both cached)."""
     bundle = cached_bundle(str(Path(bundle_dir).resolve()))
     return bundle, cached_scene(str(Path(bundle.scene_dir).resolve()))
-
-
-def _planner_model(model):
-    """The planner's form of a detector model; one whose miss and false-positive rates sum to 1 or
-    more (a sweep's 100 % misses: its detections carry no information) has its miss rate held just
-    below, so the planner still runs and learns almost nothing from a frame."""
-    m, f = model.miss_probability, min(model.false_positive_probability, 0.9)
-    return planner_detector_config(replace(model, miss_probability=min(m, 0.999 - f), false_positive_probability=f))
 
 
 @dataclass(frozen=True)
@@ -118,7 +110,7 @@ class EpisodeContext:
         planner = spec.settings.planner
         detector = cached_detector(spec.detector, scene_dir)
         if spec.settings.evidence.enabled:
-            planner = replace(planner, detector=_planner_model(detector_model(detector, target_ids)))
+            planner = replace(planner, detector=planning_model(detector_model(detector, target_ids)))
         moves = MoveGraph(graph, tuple(planner.actions))
         # The benchmark's shortest paths use its own move set, whatever moves the planner may make.
         benchmark_moves = moves if moves.actions == POMP_ACTIONS else MoveGraph(graph, POMP_ACTIONS)

@@ -73,6 +73,16 @@ def test_gt_is_exact_and_gives_the_planners_default(small_scene):
     assert planner_detector_config(DetectorModel(0.2, 0.05)) == DetectorModelConfig(0.2, 0.05)
 
 
+def test_the_planning_model_holds_a_sweeps_total_misses_just_inside_the_planners_bounds():
+    from pipelines.episode.detectors import planning_model
+
+    assert planning_model(DetectorModel(0.2, 0.05)) == DetectorModelConfig(0.2, 0.05)  # an informative model as it is
+    held = planning_model(DetectorModel(1.0, 0.0, source="declared:counts,miss=1,fp=0"))
+    assert held.miss_probability == pytest.approx(0.999) and held.false_positive_probability == 0.0
+    both = planning_model(DetectorModel(0.7, 0.95))
+    assert both.false_positive_probability == 0.9 and both.miss_probability == pytest.approx(0.099)
+
+
 def test_an_uninformative_model_is_refused_by_the_planners_form():
     with pytest.raises(ConfigError) as e:
         planner_detector_config(DetectorModel(0.7, 0.4, source="calibrated:abc"))

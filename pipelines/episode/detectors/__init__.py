@@ -46,7 +46,7 @@ from __future__ import annotations
 
 from pipelines.episode.detectors.base import Detection, Detector
 from pipelines.episode.detectors.ground_truth import GroundTruthDetector
-from pipelines.episode.detectors.model import EXACT, UNCALIBRATED, DetectorModel, detector_model, planner_detector_config
+from pipelines.episode.detectors.model import EXACT, UNCALIBRATED, DetectorModel, detector_model, planner_detector_config, planning_model
 from pipelines.episode.detectors.noisy import NOISE_MODELS, NoisyDetector, PerBoxNoisyDetector
 from pipelines.episode.detectors.parse import DETECTOR_KINDS, parse_detector
 from pipelines.episode.detectors.precomputed import FileDetector, load_detections_file
@@ -55,5 +55,5 @@ from pipelines.episode.detectors.torchscript import TorchScriptDetector, default
 __all__ = [
     "DETECTOR_KINDS", "EXACT", "NOISE_MODELS", "UNCALIBRATED", "Detection", "Detector", "DetectorModel", "FileDetector",
     "GroundTruthDetector", "NoisyDetector", "PerBoxNoisyDetector", "TorchScriptDetector", "default_cache_dir", "detector_model",
-    "load_detections_file", "parse_detector", "planner_detector_config",
+    "load_detections_file", "parse_detector", "planner_detector_config", "planning_model",
 ]

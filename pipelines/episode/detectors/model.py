@@ -23,14 +23,15 @@ assumption that the detector is right, so an uncalibrated detector is taken at i
 as the planner takes every detector today (no rate guessed for a detector nobody measured) and
 its ``source`` says so, for a decision rule to treat it as unknown.
 
-The model is not yet read by the planner's belief (``planner.detector.*`` still is, 0 / 0 by
-default); `planner_detector_config` gives the planner's form of it for when it is.
+With the evidence rule on (``evidence.enabled``, the default) the episode's planner reads this model
+(`planning_model`, in `pipelines.episode.context.EpisodeContext`), and so does the rule
+(`pipelines.evidence.model`); under the paper's rule the planner reads ``planner.detector.*``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from common.errors import ConfigError
@@ -159,3 +160,18 @@ def planner_detector_config(model: DetectorModel) -> DetectorModelConfig:
         raise ConfigError(f"detector model ({model.source}): miss {m:.3f} + false positive {f:.3f} >= 1, so its detections carry no "
                           "information about the target")  # fmt: skip
     return DetectorModelConfig(miss_probability=m, false_positive_probability=f)
+
+
+#: The largest false-positive rate, and the largest miss + false-positive sum, `planning_model`
+#: gives the planner, probabilities: just inside `planning.config.DetectorModelConfig`'s bounds.
+MAX_PLANNING_FALSE_POSITIVE = 0.9
+MAX_PLANNING_ERROR_SUM = 0.999
+
+
+def planning_model(model: DetectorModel) -> DetectorModelConfig:
+    """`planner_detector_config` of a model held inside the planner's bounds: a sweep's 100 %
+    misses (its detections carry no information) becomes a miss rate just below, so the planner
+    still runs and learns almost nothing from a frame, instead of the episode failing."""
+    f = min(model.false_positive_probability, MAX_PLANNING_FALSE_POSITIVE)
+    m = min(model.miss_probability, MAX_PLANNING_ERROR_SUM - f)
+    return planner_detector_config(replace(model, miss_probability=m, false_positive_probability=f))
