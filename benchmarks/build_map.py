@@ -9,7 +9,8 @@ Run 2 (with ``--hd``): 1920x1080 frames like AVD, on preset ``--hd-preset`` (``e
 same AVD-size scene; rendering it at 1080p takes ~20 min the first time, then the scene is reused
 from the workdir; ``--hd-preset tiny`` gives a quick 192-frame run). "Bare integration" reads each frame's depth and colour
 with ``o3d.t.io.read_image`` and integrates it with the build's voxel size, truncation, depth range
-and block count, with the poses the build integrated (the refined ones), nothing else. The last line printed is one JSON object.
+and block count, with the poses the build integrated (the refined ones), nothing else; both are
+timed with Open3D already imported (~1.4 s here). The last line printed is one JSON object.
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ def one_run(workdir: Path, preset: str, width: int, height: int, sensor: str = "
         made = make_scene(scene_dir, preset, seed=0, width=width, height=height, force=True, sensor=sensor)
         print(made.line(), f"(rendered in {time.perf_counter() - t:.0f} s)", flush=True)
     cfg = BuildConfig()
+    import open3d  # noqa: F401  imported before either clock starts: the bare integration, run second, never pays it
+
     t = time.perf_counter()
     report = build_map(scene_dir, workdir / f"bundle_{tag}", cfg, force=True, rrd=True)
     build_s = time.perf_counter() - t

@@ -48,13 +48,22 @@ def filter_depth_mm(raw_mm: np.ndarray, fx_px: float, cfg: ReconstructConfig) ->
     if cfg.edge_jump_rel > 0 or cfg.edge_jump_m > 0:
         k = 2 * edge_radius_px(fx_px, cfg) + 1
         kernel = np.ones((k, k), dtype=np.uint8)
-        big = np.where(valid, raw, np.uint16(65535)).astype(np.uint16)
-        nearest = cv2.erode(big, kernel, borderType=cv2.BORDER_REPLICATE).astype(np.float64)
-        farthest = cv2.dilate(raw, kernel, borderType=cv2.BORDER_REPLICATE).astype(np.float64)
-        z = raw.astype(np.float64)
+        big = raw.copy()
+        big[~valid] = 65535
+        nearest = cv2.erode(big, kernel, borderType=cv2.BORDER_REPLICATE)  # <= raw where valid
+        farthest = cv2.dilate(raw, kernel, borderType=cv2.BORDER_REPLICATE)  # >= raw
+        # Screened in float32 with a 1 mm margin (float32 rounding of these mm values is below
+        # 0.01 mm), then only the edge pixels that pass are decided in float64: a whole frame in
+        # float64 cost as much as integrating it, and the decisions stay the same bit for bit.
+        z32 = raw.astype(np.float32)
+        margin_mm = np.float32(cfg.edge_jump_m * 1000.0 - 1.0) + np.float32(cfg.edge_jump_rel) * z32
+        v, u = np.nonzero(valid & (z32 - nearest > margin_mm) & (farthest - z32 > margin_mm))
+        z = raw[v, u].astype(np.float64)
         threshold_mm = cfg.edge_jump_m * 1000.0 + cfg.edge_jump_rel * z
-        out[valid & (z - nearest > threshold_mm) & (farthest - z > threshold_mm)] = 0
+        flying = (z - nearest[v, u] > threshold_mm) & (farthest[v, u] - z > threshold_mm)
+        out[v[flying], u[flying]] = 0
     if cfg.min_valid_neighbours > 0:
-        count = cv2.filter2D((out > 0).astype(np.uint8), cv2.CV_16S, np.ones((3, 3), np.float32), borderType=cv2.BORDER_CONSTANT)
-        out[(out > 0) & (count - 1 < cfg.min_valid_neighbours)] = 0
+        kept = (out > 0).astype(np.uint8)
+        count = cv2.boxFilter(kept, cv2.CV_16S, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        out[(kept > 0) & (count - 1 < cfg.min_valid_neighbours)] = 0
     return out

@@ -40,6 +40,7 @@ import numpy as np
 from mapping.avd import DEPTH_UNITS_PER_M, AvdScene
 from mapping.build_config import ReconstructConfig, RefineConfig
 from mapping.depth_filter import filter_depth_mm
+from common.prefetch import prefetched
 from mapping.posegraph import PoseGraph
 
 #: Fragments are back-projected from at most this many pixel columns per frame (a 1080p frame is
@@ -48,10 +49,11 @@ MAX_FRAGMENT_COLUMNS = 320
 #: Decimals the applied poses and corrections are rounded to (metres: a picometre).
 ROUND_DECIMALS = 12
 #: The screening pass (`refine_poses`) reads a quarter of the fragments' columns, downsamples to
-#: twice the voxel and runs at most this many ICP iterations per pass. It only has to tell a
-#: correction from `RefineConfig.min_median_correction_m` (1 cm): measured on the synthetic easy
-#: preset (640x360), it finds 0.9 mm on exact poses and 22 mm on the Kinect-like ones (the full
-#: pass finds 0.4 mm and 21 mm), at a fifth of the full pass's time.
+#: twice the voxel and runs one ICP pass, at the coarse correspondence distance (it catches the
+#: larger errors, and overstates small ones: the safe side for a screen), of at most this many
+#: iterations. It only has to tell a correction from `RefineConfig.min_median_correction_m`
+#: (1 cm): on the synthetic easy preset (640x360) it finds 2.2 mm on exact poses and 27 mm on the
+#: Kinect-like ones (the full pass finds 0.4 mm and 21 mm), in about a tenth of the full pass's time.
 SCREEN_COLUMN_DIVISOR = 4
 SCREEN_VOXEL_FACTOR = 2.0
 SCREEN_ICP_ITERATIONS = 10
@@ -120,42 +122,51 @@ def position_fragments(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig, vie
 
     K = scene.intrinsics
     pid = np.asarray(graph.position_id, dtype=np.int64)
-    out: dict[int, Any] = {}
+    groups = []
     for p in np.unique(pid):
-        pts = []
         views = np.flatnonzero(pid == p)
         if views_per_position is not None and 0 < views_per_position < len(views):
             views = views[:: int(np.ceil(len(views) / views_per_position))]
-        for i in views:
-            im = scene.images[int(i)]
-            if not im.pose_from_colmap:
-                continue
-            raw = cv2.imread(str(scene.depth_path(im.name)), cv2.IMREAD_UNCHANGED)
-            if raw is None or raw.dtype != np.uint16 or raw.shape != (K.height, K.width):
-                continue
-            pts.append(frame_points_world(raw, K.fx, K.fy, K.cx, K.cy, im.T_world_cam, cfg, max_columns))
+        groups += [(int(p), int(i)) for i in views if scene.images[int(i)].pose_from_colmap]
+
+    def points(group: tuple[int, int]) -> np.ndarray | None:
+        im = scene.images[group[1]]
+        raw = cv2.imread(str(scene.depth_path(im.name)), cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.dtype != np.uint16 or raw.shape != (K.height, K.width):
+            return None
+        return frame_points_world(raw, K.fx, K.fy, K.cx, K.cy, im.T_world_cam, cfg, max_columns)
+
+    by_position: dict[int, list[np.ndarray]] = {int(p): [] for p in np.unique(pid)}
+    for (p, _), pts in zip(groups, prefetched(points, groups)):
+        if pts is not None:
+            by_position[p].append(pts)
+    out: dict[int, Any] = {}
+    for p, pts in by_position.items():
         cloud = np.concatenate(pts) if pts else np.zeros((0, 3))
         if len(cloud) < 100:
             continue
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud)).voxel_down_sample(cfg.voxel_size_m)
         pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * cfg.voxel_size_m, max_nn=30))
-        out[int(p)] = pc
+        out[p] = pc
     return out
 
 
-def register_pair(source: Any, target: Any, cfg: RefineConfig) -> tuple[np.ndarray, float, np.ndarray]:
+def register_pair(source: Any, target: Any, cfg: RefineConfig, distances_m: tuple[float, ...] | None = None) -> tuple[np.ndarray, float, np.ndarray]:
     """(T float64 (4, 4) world-to-world transform aligning `source` onto `target`, fitness of the
-    fine pass, information matrix (6, 6)) by coarse-then-fine point-to-plane ICP from identity."""
+    last pass, information matrix (6, 6)) by point-to-plane ICP from identity, one pass per
+    correspondence distance of `distances_m` (metres; default ``cfg.max_correspondence_m``, coarse
+    then fine)."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
+    distances_m = tuple(cfg.max_correspondence_m) if distances_m is None else distances_m
     T = np.eye(4)
     fitness = 0.0
-    for dist in cfg.max_correspondence_m:
+    for dist in distances_m:
         r = reg.registration_icp(source, target, dist, T, reg.TransformationEstimationPointToPlane(),
                                  reg.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations))
         T, fitness = np.asarray(r.transformation), float(r.fitness)
-    info = np.asarray(reg.get_information_matrix_from_point_clouds(source, target, cfg.max_correspondence_m[-1], T))
+    info = np.asarray(reg.get_information_matrix_from_point_clouds(source, target, distances_m[-1], T))
     return T, fitness, info
 
 
@@ -217,15 +228,26 @@ def _largest_component(nodes: list[int], edges: list[tuple[int, int]]) -> set[in
     return set(max(groups.values(), key=lambda g: (len(g), -min(g)))) if groups else set()
 
 
+def stacked_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """float64 (N, I, K) products ``a[n] @ b[n]`` of (N, I, J) and (N, J, K) stacks, summed over j
+    in a fixed order. ``np.einsum`` and ``np.matmul`` may pick SIMD paths by memory alignment,
+    which changes the last bit from run to run; a pose rounded to a picometre (`ROUND_DECIMALS`)
+    that lands on a rounding boundary then changes its bytes."""
+    return sum(a[:, :, j, None] * b[:, None, j, :] for j in range(a.shape[2]))
+
+
 def _rotation_deg(R: np.ndarray) -> np.ndarray:
     """Rotation angles (degrees) of float (..., 3, 3) rotation matrices."""
     c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
     return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
-def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: int, cfg: RefineConfig) -> tuple[np.ndarray, dict[str, Any]]:
+def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: int, cfg: RefineConfig,
+              distances_m: tuple[float, ...] | None = None) -> tuple[np.ndarray, dict[str, Any]]:  # fmt: skip
     """Per position id, the world-to-world correction (P, 4, 4) that multiway registration of the
-    fragments `frags` finds for the input poses `T_in` (views grouped by `pid`), and its info."""
+    fragments `frags` finds for the input poses `T_in` (views grouped by `pid`), and its info;
+    `distances_m`: the ICP passes' correspondence distances (`register_pair`)."""
+    distances_m = tuple(cfg.max_correspondence_m) if distances_m is None else distances_m
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -237,7 +259,7 @@ def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: i
         for b in ids[k + 1 :]:
             if np.hypot(*(centre[a][:2] - centre[b][:2])) > cfg.neighbour_radius_m:
                 continue
-            T, fitness, info = register_pair(frags[b], frags[a], cfg)
+            T, fitness, info = register_pair(frags[b], frags[a], cfg, distances_m)
             if fitness < cfg.min_fitness:
                 dropped += 1
                 continue
@@ -255,7 +277,7 @@ def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: i
             if s in main and t in main:
                 # Node poses map fragment points to the world: pose_s = pose_t @ T_st.
                 G.edges.append(reg.PoseGraphEdge(node[s], node[t], T, info, uncertain=True))
-        option = reg.GlobalOptimizationOption(max_correspondence_distance=cfg.max_correspondence_m[-1], edge_prune_threshold=0.25,
+        option = reg.GlobalOptimizationOption(max_correspondence_distance=distances_m[-1], edge_prune_threshold=0.25,
                                               preference_loop_closure=1.0, reference_node=0)
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
             reg.global_optimization(G, reg.GlobalOptimizationLevenbergMarquardt(), reg.GlobalOptimizationConvergenceCriteria(), option)
@@ -263,7 +285,7 @@ def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: i
         if cfg.planar:
             P = {p: planar_part(P[p], centre[p]) for p in nodes}
         views = np.flatnonzero(np.isin(pid, nodes))
-        moved = np.einsum("nij,nj->ni", np.stack([P[int(pid[i])] for i in views]), np.c_[T_in[views, :3, 3], np.ones(len(views))])[:, :3]
+        moved = stacked_matmul(np.stack([P[int(pid[i])] for i in views]), np.c_[T_in[views, :3, 3], np.ones(len(views))][:, :, None])[:, :3, 0]
         gauge = (planar_fit if cfg.planar else rigid_fit)(moved, T_in[views, :3, 3])
         for p in nodes:
             correction[p] = gauge @ P[p]
@@ -283,7 +305,7 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
     the module docstring). `graph` is ``scene.pose_graph()`` (its ``position_id`` groups the views).
 
     First a screening pass (`RefineConfig.screen_views_per_position` views of each position, a
-    quarter of the columns, twice the voxel, `SCREEN_ICP_ITERATIONS`): when the correction it finds is below
+    quarter of the columns, twice the voxel, one coarse pass of `SCREEN_ICP_ITERATIONS`): when the correction it finds is below
     `RefineConfig.min_median_correction_m`, the poses already agree as far as registration can
     tell and the input poses are kept without the full pass, which reads every frame."""
     T_in = np.stack([im.T_world_cam for im in scene.images]).astype(np.float64)
@@ -294,7 +316,7 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
     if cfg.screen_views_per_position > 0:
         coarse = replace(cfg, voxel_size_m=min(SCREEN_VOXEL_FACTOR * cfg.voxel_size_m, 0.5), icp_iterations=min(cfg.icp_iterations, SCREEN_ICP_ITERATIONS))
         frags = position_fragments(scene, graph, coarse, cfg.screen_views_per_position, MAX_FRAGMENT_COLUMNS // SCREEN_COLUMN_DIVISOR)
-        correction, screen_info = _multiway(frags, T_in, pid, n_pos, coarse)
+        correction, screen_info = _multiway(frags, T_in, pid, n_pos, coarse, cfg.max_correspondence_m[:1])
         screened = round(_median_shift_m(correction, T_in, pid), 5)
         if screened < cfg.min_median_correction_m:
             info = {**screen_info, "applied": False, "screened": True, "screen_correction_median_m": screened, "correction_median_m": screened}
@@ -302,7 +324,7 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
     correction, info_out = _multiway(position_fragments(scene, graph, cfg), T_in, pid, n_pos, cfg)
     if screened is not None:
         info_out.update(screened=False, screen_correction_median_m=screened)
-    T_ref = np.einsum("nij,njk->nik", correction[pid], T_in)
+    T_ref = stacked_matmul(correction[pid], T_in)
     shift = np.linalg.norm(T_ref[:, :3, 3] - T_in[:, :3, 3], axis=1)
     turn = _rotation_deg(np.einsum("nji,njk->nik", T_in[:, :3, :3], T_ref[:, :3, :3]))
     median = float(np.median(shift)) if len(shift) else 0.0

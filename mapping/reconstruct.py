@@ -29,6 +29,7 @@ import numpy as np
 from mapping.avd import DEPTH_UNITS_PER_M, AvdScene
 from mapping.build_config import ReconstructConfig
 from mapping.depth_filter import filter_depth_mm
+from common.prefetch import prefetched
 from common.errors import DataError
 
 
@@ -119,6 +120,34 @@ def _block_count(scene: AvdScene, idx: list[int], cfg: ReconstructConfig) -> int
     return preallocated_blocks(camera_xy_m(scene, idx), cfg)
 
 
+def read_frame(scene: AvdScene, name: str, cfg: ReconstructConfig, colour: bool) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """(uint16 (H, W) depth in mm, filtered and cut to ``[depth_min_m, depth_max_m]``; uint8 (H, W, 3)
+    RGB or None without `colour`; "") of frame `name`, or (None, None, why it is skipped).
+
+    Raw uint16 mm depth and uint8 colour go straight to Open3D (its fast path; converting 1080p
+    frames to float in numpy costs as much as integrating them)."""
+    import cv2
+
+    raw = cv2.imread(str(scene.depth_path(name)), cv2.IMREAD_UNCHANGED)
+    if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+        return None, None, "depth missing or unreadable"
+    if raw.shape != (scene.intrinsics.height, scene.intrinsics.width):
+        return None, None, "depth size differs from the intrinsics"
+    raw[raw < np.uint16(min(65535, round(cfg.depth_min_m * DEPTH_UNITS_PER_M)))] = 0
+    raw = filter_depth_mm(raw, float(scene.intrinsics.K[0, 0]), cfg)
+    raw[raw > np.uint16(min(65535, round(cfg.depth_max_m * DEPTH_UNITS_PER_M)))] = 0  # Open3D ignores them too, but aborts on a frame with nothing nearer
+    if not raw.any():
+        return None, None, "depth empty (nothing within range)"
+    if not colour:
+        return raw, None, ""
+    bgr = cv2.imread(str(scene.rgb_path(name)), cv2.IMREAD_COLOR)
+    if bgr is None:
+        return None, None, "colour missing or unreadable"
+    if bgr.shape[:2] != raw.shape:
+        return None, None, "colour size differs from depth"
+    return raw, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), ""
+
+
 def integrate(
     scene: AvdScene,
     cfg: ReconstructConfig,
@@ -128,7 +157,6 @@ def integrate(
 
     Returns ``(vbg, integrated_names, skipped)`` with `skipped` mapping frame name → reason.
     """
-    import cv2
     import open3d as o3d
     import open3d.core as o3c
 
@@ -144,39 +172,15 @@ def integrate(
     vbg = o3d.t.geometry.VoxelBlockGrid(
         names, dtypes, channels, cfg.voxel_size_m, cfg.block_resolution, preallocated_blocks(camera_xy_m(scene, idx), cfg), o3c.Device("CPU:0")
     )
-    K = scene.intrinsics.K
-    intrinsic = o3c.Tensor(K, o3c.float64)
+    intrinsic = o3c.Tensor(scene.intrinsics.K, o3c.float64)
     trunc_mult = cfg.sdf_trunc_m / cfg.voxel_size_m
-    min_units = np.uint16(min(65535, round(cfg.depth_min_m * DEPTH_UNITS_PER_M)))
-    max_units = np.uint16(min(65535, round(cfg.depth_max_m * DEPTH_UNITS_PER_M)))
     integrated = []
-    for i in progress(idx):
+    frames = prefetched(lambda i: read_frame(scene, scene.images[i].name, cfg, colour), idx)
+    for i, (raw, rgb, reason) in zip(idx, progress(frames)):
         im = scene.images[i]
-        # Raw uint16 mm depth and uint8 colour go straight to Open3D (its fast path; converting
-        # 1080p frames to float in numpy costs as much as integrating them).
-        raw = cv2.imread(str(scene.depth_path(im.name)), cv2.IMREAD_UNCHANGED)
-        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
-            skipped[im.name] = "depth missing or unreadable"
+        if reason:
+            skipped[im.name] = reason
             continue
-        if raw.shape != (scene.intrinsics.height, scene.intrinsics.width):
-            skipped[im.name] = "depth size differs from the intrinsics"
-            continue
-        raw[raw < min_units] = 0
-        raw = filter_depth_mm(raw, float(K[0, 0]), cfg)
-        raw[raw > max_units] = 0  # Open3D ignores them too, but aborts on a frame with nothing nearer
-        if not raw.any():
-            skipped[im.name] = "depth empty (nothing within range)"
-            continue
-        rgb = None
-        if colour:
-            bgr = cv2.imread(str(scene.rgb_path(im.name)), cv2.IMREAD_COLOR)
-            if bgr is None:
-                skipped[im.name] = "colour missing or unreadable"
-                continue
-            if bgr.shape[:2] != raw.shape:
-                skipped[im.name] = "colour size differs from depth"
-                continue
-            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         extrinsic = o3c.Tensor(np.linalg.inv(im.T_world_cam), o3c.float64)
         depth_img = o3d.t.geometry.Image(o3c.Tensor(raw))
         try:
@@ -208,7 +212,15 @@ def extract_mesh(vbg, cfg: ReconstructConfig) -> tuple[np.ndarray, np.ndarray, n
     colours = None
     if "colors" in mesh.vertex:
         colours = np.clip(mesh.vertex.colors.numpy() * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    return verts, tris, colours
+    # Open3D lists vertices in its threaded hash map's order, which changes from run to run; sorted
+    # by position (and triangles by their sorted indices) the same frames give the same bytes, and
+    # the floor's RANSAC samples the same points.
+    order = np.lexsort((verts[:, 2], verts[:, 1], verts[:, 0]))
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    tris = rank[tris].astype(np.int32)
+    tris = tris[np.lexsort(tris.T[::-1])]
+    return verts[order], tris, None if colours is None else colours[order]
 
 
 def orient_to_free_space(vertices_m: np.ndarray, triangles: np.ndarray, camera_plane_z_m: float) -> np.ndarray:

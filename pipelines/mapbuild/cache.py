@@ -81,6 +81,11 @@ class Stage(Protocol[C, I]):
         """Write `OUTPUTS` into `out_dir`, each atomically; the stage's info (JSON-able)."""
 
 
+def _input_hashes(key: StageKey) -> dict[str, str]:
+    """A stage key's inputs as recorded: hashes as given, anything else the sha256 of its canonical JSON."""
+    return {k: (v if isinstance(v, str) else _sha_text(canonical_json(v))) for k, v in key.inputs.items()}
+
+
 def _sha_text(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -244,18 +249,9 @@ class StageCache:
         """The record of `stage`: the cached one if still valid, else run the stage (which writes its
         outputs atomically into the bundle and returns its info) and record it."""
         name, outputs, key = stage.NAME, stage.OUTPUTS, stage.cache_key(config, inputs)
-        h = config_hash(key.config)
-        in_hashes = {k: (v if isinstance(v, str) else _sha_text(canonical_json(v))) for k, v in key.inputs.items()}
+        h, in_hashes = config_hash(key.config), _input_hashes(key)
         old = self.manifest["stages"].get(name)
-        if (
-            not self.force
-            and isinstance(old, dict)
-            and old.get("status") == "complete"
-            and old.get("config_hash") == h
-            and old.get("inputs") == in_hashes
-            and set(old.get("outputs", {})) == set(outputs)
-            and all(output_matches(self.dir, o, old["outputs"][o]) for o in outputs)
-        ):
+        if self._current(stage, h, in_hashes):
             self.results.append(StageResult(name, True, 0.0))
             return old
         self.manifest["stages"].pop(name, None)
@@ -280,6 +276,23 @@ class StageCache:
         self.save()
         self.results.append(StageResult(name, False, seconds))
         return record
+
+    def is_current(self, stage: Stage[C, I], config: C, inputs: I) -> bool:
+        """Whether `run` would reuse `stage`'s recorded outputs rather than run it."""
+        key = stage.cache_key(config, inputs)
+        return self._current(stage, config_hash(key.config), _input_hashes(key))
+
+    def _current(self, stage: Stage[Any, Any], config_sha: str, in_hashes: dict[str, str]) -> bool:
+        old = self.manifest["stages"].get(stage.NAME)
+        return (
+            not self.force
+            and isinstance(old, dict)
+            and old.get("status") == "complete"
+            and old.get("config_hash") == config_sha
+            and old.get("inputs") == in_hashes
+            and set(old.get("outputs", {})) == set(stage.OUTPUTS)
+            and all(output_matches(self.dir, o, old["outputs"][o]) for o in stage.OUTPUTS)
+        )
 
     def drop(self, stage: Stage[Any, Any]) -> None:
         """Remove a stage that does not apply to this build, and its files."""

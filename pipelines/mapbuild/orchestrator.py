@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from mapping.avd_files import metadata_files
 from mapping.build_config import BuildConfig
 from mapping.bundle import FILES, SCHEMA_VERSION, MapBundle, file_record, load_bundle, read_manifest, scene_file_stats, scene_frame_records
 from common.config import to_dict
+from common.prefetch import import_ahead
 from common.errors import BundleError, DataError
 from mapping.grid import LABEL_MEANINGS
 from mapping.memory import memory_budget_bytes
@@ -43,6 +45,9 @@ from pipelines.mapbuild.cache import StageCache, StageResult
 from pipelines.mapbuild.progress import Progress, no_progress, tqdm_progress
 
 SOURCES = ("auto", "rgbd", "posegraph")
+#: Imported while the reconstruct stage integrates (`common.prefetch.import_ahead`): the slice
+#: stage's trimesh and the visibility stage's torch, ~5 s of imports on these machines.
+LATER_STAGE_LIBRARIES = ("trimesh", "torch")
 
 @dataclasses.dataclass
 class BuildReport:
@@ -193,14 +198,10 @@ def _run_stages(
     cache.run(ingest, ingest.IngestConfig(), ingest.IngestInputs(scene, graph, read_seconds, refined_sha))
     cache.results[-1].seconds += read_seconds  # the scene was read before the cache could skip ingest
 
-    floor_z = scene.floor_z_m
-    recon: slice_stage.ReconstructionRef | None = None
+    floor_z, recon, imports = scene.floor_z_m, None, None
     if src == "rgbd":
-        rinfo = cache.run(reconstruct, config.reconstruct, reconstruct.ReconstructInputs(scene, graph.image_names, sha(FILES["cameras"]), prog))["info"]
-        floor_z = float(rinfo["floor_z_m"])
-        if (w := reconstruct.skip_warning(rinfo)) is not None:
-            warnings.append(w)
-        recon = slice_stage.ReconstructionRef(sha(FILES["reconstruction"]), floor_z)
+        recon, imports = _reconstruct(cache, scene, graph, config, rrd, prog, warnings)
+        floor_z = recon.floor_z_m
     else:
         cache.drop(reconstruct)
     cache.manifest["floor_z_m"] = floor_z
@@ -232,6 +233,23 @@ def _run_stages(
         cache.run(rrd_stage, config.rrd, rrd_inputs)
     else:
         cache.drop(rrd_stage)
+    if imports is not None:
+        imports.join()  # long done: no import left running at interpreter exit
+
+
+def _reconstruct(
+    cache: StageCache, scene: AvdScene, graph: PoseGraph, config: BuildConfig, rrd: bool, prog: Progress, warnings: list[str]
+) -> tuple[slice_stage.ReconstructionRef, threading.Thread | None]:
+    """The reconstruct stage through the cache (its skip warning appended to `warnings`), and the
+    thread importing the later stages' libraries while it integrates (None when it was cached)."""
+    inputs = reconstruct.ReconstructInputs(scene, graph.image_names, cache.output_sha(FILES["cameras"]), prog)
+    imports = None
+    if not cache.is_current(reconstruct, config.reconstruct, inputs):
+        imports = import_ahead(LATER_STAGE_LIBRARIES + (("rerun",) if rrd else ()))
+    info = cache.run(reconstruct, config.reconstruct, inputs)["info"]
+    if (w := reconstruct.skip_warning(info)) is not None:
+        warnings.append(w)
+    return slice_stage.ReconstructionRef(cache.output_sha(FILES["reconstruction"]), float(info["floor_z_m"])), imports
 
 
 def _finish(cache: StageCache, config: BuildConfig) -> None:

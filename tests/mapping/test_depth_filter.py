@@ -81,3 +81,38 @@ def test_floor_is_the_lowest_plane_not_the_dominant_sofa_seat() -> None:
     assert source == "cameras" and z == 0.0  # 0.45 m below the prior: not believed
     z, source = estimate_floor_z(*_mesh(_patch(0.02, 0.0, 0.0, 3.0, 40)), camera_plane_z_m=1.0, fallback_z_m=0.0, cfg=CFG)
     assert source == "ransac" and z == pytest.approx(0.02, abs=1e-3)
+
+
+def _reference_filter(raw: np.ndarray, fx: float, cfg: ReconstructConfig) -> np.ndarray:
+    """The rule of the module docstring, written out in float64 over the whole frame."""
+    import cv2
+
+    from mapping.depth_filter import edge_radius_px
+
+    out = raw.copy()
+    valid = raw > 0
+    k = 2 * edge_radius_px(fx, cfg) + 1
+    big = np.where(valid, raw, 65535).astype(np.uint16)
+    nearest = cv2.erode(big, np.ones((k, k), np.uint8), borderType=cv2.BORDER_REPLICATE).astype(np.float64)
+    farthest = cv2.dilate(raw, np.ones((k, k), np.uint8), borderType=cv2.BORDER_REPLICATE).astype(np.float64)
+    z = raw.astype(np.float64)
+    threshold = cfg.edge_jump_m * 1000.0 + cfg.edge_jump_rel * z
+    out[valid & (z - nearest > threshold) & (farthest - z > threshold)] = 0
+    padded = np.pad(out > 0, 1)
+    neighbours = sum(padded[1 + dy : padded.shape[0] - 1 + dy, 1 + dx : padded.shape[1] - 1 + dx].astype(int)
+                     for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)  # fmt: skip
+    out[(out > 0) & (neighbours < cfg.min_valid_neighbours)] = 0
+    return out
+
+
+@pytest.mark.parametrize("cfg", [CFG, ReconstructConfig(edge_jump_m=0.0, edge_jump_rel=0.04), ReconstructConfig(edge_jump_m=0.1, edge_jump_rel=0.0, min_valid_neighbours=5)])
+def test_the_screened_filter_decides_like_the_float64_rule(cfg: ReconstructConfig) -> None:
+    """The filter screens in float32 before deciding in float64: on random frames with jumps that
+    sit exactly on the threshold (whole millimetres) its output equals the rule's, pixel for pixel."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        base = rng.choice([1000, 1250, 1500, 2000, 3000, 4000], size=(48, 64)).astype(np.int64)
+        jitter = rng.choice([0, 0, 0, 30, 70, 110, 140, 170, -70], size=base.shape)  # 30 + 0.04 z lands on whole mm here
+        raw = np.clip(base + jitter, 0, 65535).astype(np.uint16)
+        raw[rng.random(raw.shape) < 0.1] = 0
+        np.testing.assert_array_equal(filter_depth_mm(raw, FX, cfg), _reference_filter(raw, FX, cfg))

@@ -66,3 +66,17 @@ def test_ply_round_trip(rec, tmp_path) -> None:
     np.testing.assert_allclose(v, rec.vertices_m, atol=1e-6)
     np.testing.assert_array_equal(t, rec.triangles)
     assert c is not None and c.shape == v.shape
+
+
+def test_same_frames_give_the_same_mesh_bytes(scene, rec, tmp_path) -> None:
+    """Open3D lists a mesh's vertices in its threaded hash map's order, which changes from run to
+    run; the reconstruction sorts them, so a second run writes the same file."""
+    again = reconstruct(scene, ReconstructConfig(voxel_size_m=0.04, sdf_trunc_m=0.16))
+    np.testing.assert_array_equal(again.vertices_m, rec.vertices_m)
+    np.testing.assert_array_equal(again.triangles, rec.triangles)
+    assert again.floor_z_m == rec.floor_z_m
+    save_mesh_ply(tmp_path / "a.ply", rec)
+    save_mesh_ply(tmp_path / "b.ply", again)
+    assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
+    order = np.lexsort((rec.vertices_m[:, 2], rec.vertices_m[:, 1], rec.vertices_m[:, 0]))
+    assert np.array_equal(order, np.arange(len(order)))
