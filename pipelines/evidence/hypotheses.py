@@ -107,6 +107,9 @@ class Hypotheses:
         # positions that viewed each cell without a detection localised there: (n_positions, N)
         self._silent_at = np.zeros((max(int(n_positions), 1), self._cell_xy.shape[0]), dtype=bool)
         self.seen = np.zeros(self._cell_xy.shape[0], dtype=bool)  # candidate cells some frame has viewed
+        self._silent_version = 0  # counts the writes to _silent_at
+        # (state token, belief) of the last `belief`: a step asks for it several times
+        self._belief_memo: tuple[tuple, tuple[np.ndarray, float, float]] | None = None
 
     # -- the belief -------------------------------------------------------------------------------
     def disc(self, h: Hypothesis) -> np.ndarray:
@@ -140,7 +143,15 @@ class Hypotheses:
 
     def belief(self) -> tuple[np.ndarray, float, float]:
         """`posteriors`, and E N: the effective unexplored cells outside every hypothesis (a cell
-        silent from k positions counts m_e^k), cells."""
+        silent from k positions counts m_e^k), cells. Computed once per state of the evidence
+        (the silent views, and each hypothesis' estimate, outcomes and checkability)."""
+        token = (self._silent_version, tuple((h.xyz_m.tobytes(), h.checkable, tuple(sorted(h.outcomes.items()))) for h in self.items))
+        if self._belief_memo is None or self._belief_memo[0] != token:
+            self._belief_memo = (token, self._belief())
+        post, p_else, cells = self._belief_memo[1]
+        return post.copy(), p_else, cells
+
+    def _belief(self) -> tuple[np.ndarray, float, float]:
         logs, log_e, _ = self.log_weights()
         top = max([log_e, *logs.tolist()])
         w = np.exp(logs - top)
@@ -166,6 +177,7 @@ class Hypotheses:
         for h in backed:
             keep &= np.hypot(*(self._cell_xy[cells] - h.xyz_m[None, :2]).T) > self.config.agree_radius_m
         self._silent_at[int(self.position_of[pose]), cells[keep]] = True
+        self._silent_version += 1
 
     def summary(self, h: Hypothesis, posterior: float) -> dict:
         """As episode.json's steps record it."""

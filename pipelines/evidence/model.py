@@ -47,6 +47,7 @@ destination's frame does not show it. c is the detector model's
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,6 +63,25 @@ from pipelines.evidence.config import EvidenceConfig
 MIN_PLACE_FALSE_POSITIVE = 1e-6
 #: The outcomes of one position's view of a hypothesis (the module docstring), most telling first.
 OUTCOMES = ("agree", "contradict", "silent")
+
+
+#: id(scene) -> (a weak reference to it, {target ids: (clutter, contradiction likelihood)}): every
+#: episode of a target in a scene asks the same, and walking AVD's ~1500 frames of boxes took
+#: ~28 ms an episode. Keyed by id because a scene (a dataclass of arrays) is not hashable; the weak
+#: reference tells a live scene from a new one that reuses a freed scene's id.
+_SCENE_STATISTICS: dict[int, tuple[weakref.ref, dict[frozenset[int], tuple[float, float]]]] = {}
+
+
+def scene_statistics(scene: AvdScene, target_ids: frozenset[int]) -> tuple[float, float]:
+    """(`clutter`, `contradiction_likelihood`) of the target `target_ids` in `scene`, computed once per scene and target."""
+    held = _SCENE_STATISTICS.get(id(scene))
+    if held is None or held[0]() is not scene:
+        held = (weakref.ref(scene, lambda _, key=id(scene): _SCENE_STATISTICS.pop(key, None)), {})
+        _SCENE_STATISTICS[id(scene)] = held
+    key = frozenset(target_ids)
+    if key not in held[1]:
+        held[1][key] = (clutter(scene, key), contradiction_likelihood(scene, key))
+    return held[1][key]
 
 
 def clutter(scene: AvdScene, target_ids: frozenset[int]) -> float:
@@ -109,10 +129,11 @@ class EvidenceModel:
     @classmethod
     def of(cls, detector_model: DetectorModel, config: EvidenceConfig, scene: AvdScene, target_ids: frozenset[int]) -> "EvidenceModel":
         f = detector_model.false_positive_probability
-        q = 1.0 - (1.0 - f) ** (1.0 / clutter(scene, target_ids))
+        boxes_per_frame, scene_contradiction = scene_statistics(scene, target_ids)
+        q = 1.0 - (1.0 - f) ** (1.0 / boxes_per_frame)
         c = detector_model.contradiction_likelihood
         if c is None:
-            c = contradiction_likelihood(scene, target_ids)
+            c = scene_contradiction
         return cls(detector_model.miss_probability, config.view_miss_probability, max(q, MIN_PLACE_FALSE_POSITIVE), float(c))
 
     @property
