@@ -105,6 +105,46 @@ def test_agreeing_views_from_more_positions_raise_the_posterior_and_silence_lowe
     assert one < two and hyps.posteriors()[0][0] < two
 
 
+def test_the_belief_follows_every_change_of_the_evidence_it_is_kept_for():
+    """`belief` is computed once per state of the evidence: moving an estimate (the policy writes
+    h.xyz_m), a silent view, a new outcome or a new hypothesis each give the fresh figure."""
+    hyps = _hypotheses()
+    (h,), _ = hyps.assign([_probe(2.0, 0.0)], 8.0)
+    hyps.record(h, 0, "agree")
+
+    def fresh():
+        return hyps._belief()
+
+    steps = [lambda: None, lambda: setattr(h, "xyz_m", np.array([5.0, 5.0, 0.5])), lambda: hyps.viewed(2, np.array([0, 1]), []),
+             lambda: hyps.record(h, 4, "silent"), lambda: hyps.assign([_probe(9.0, 9.0)], 8.0)]  # fmt: skip
+    seen = []
+    for change in steps:
+        change()
+        post, p_else, cells = hyps.belief()
+        want = fresh()
+        np.testing.assert_array_equal(post, want[0])
+        assert (p_else, cells) == (want[1], want[2])
+        seen.append((tuple(post), p_else))
+    assert len(set(seen[1:])) == len(seen) - 1  # each change moved it
+
+
+def test_a_scenes_box_statistics_are_computed_once_per_scene_and_target(tiny_scene, monkeypatch):
+    from mapping.avd import load_scene
+    from pipelines.evidence import model as evidence_model
+
+    scene = load_scene(tiny_scene)
+    tid = frozenset({scene.instance_ids["tapatio_hot_sauce"]})
+    want = (evidence_model.clutter(scene, tid), evidence_model.contradiction_likelihood(scene, tid))
+    calls = []
+    real = evidence_model.clutter
+    monkeypatch.setattr(evidence_model, "clutter", lambda s, t: calls.append(t) or real(s, t))
+    assert evidence_model.scene_statistics(scene, tid) == want
+    assert evidence_model.scene_statistics(scene, set(tid)) == want
+    assert len(calls) == 1
+    assert evidence_model.scene_statistics(load_scene(tiny_scene), tid) == want  # another scene object: computed for it
+    assert len(calls) == 2
+
+
 # -- association -----------------------------------------------------------------------------------
 def test_ray_point_distance():
     o, d = np.zeros(3), np.array([1.0, 0.0, 0.0])
