@@ -46,6 +46,10 @@ from mapping.posegraph import PoseGraph
 #: Fragments are back-projected from at most this many pixel columns per frame (a 1080p frame is
 #: subsampled; the voxel grid keeps one point per voxel anyway).
 MAX_FRAGMENT_COLUMNS = 320
+#: The version of the refinement's decisions, part of the refine stage's cache key: a bundle whose
+#: poses an earlier rule decided is refined again. 2: the screen judges by the positions it
+#: registered (1 counted the others as uncorrected and skipped a needed refinement).
+REFINE_RULE = 2
 #: Decimals the applied poses and corrections are rounded to (metres: a picometre).
 ROUND_DECIMALS = 12
 #: The screening pass (`refine_poses`) reads a quarter of the fragments' columns, downsamples to
@@ -243,10 +247,11 @@ def _rotation_deg(R: np.ndarray) -> np.ndarray:
 
 
 def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: int, cfg: RefineConfig,
-              distances_m: tuple[float, ...] | None = None) -> tuple[np.ndarray, dict[str, Any]]:  # fmt: skip
+              distances_m: tuple[float, ...] | None = None) -> tuple[np.ndarray, dict[str, Any], np.ndarray]:  # fmt: skip
     """Per position id, the world-to-world correction (P, 4, 4) that multiway registration of the
-    fragments `frags` finds for the input poses `T_in` (views grouped by `pid`), and its info;
-    `distances_m`: the ICP passes' correspondence distances (`register_pair`)."""
+    fragments `frags` finds for the input poses `T_in` (views grouped by `pid`), its info, and
+    bool (P,) the positions it registered (the graph's largest component; the others keep the
+    identity); `distances_m`: the ICP passes' correspondence distances (`register_pair`)."""
     distances_m = tuple(cfg.max_correspondence_m) if distances_m is None else distances_m
     import open3d as o3d
 
@@ -266,6 +271,7 @@ def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: i
             pairs.append((b, a, T, info))
     main = _largest_component(ids, [(s, t) for s, t, _, _ in pairs])
     correction = np.repeat(np.eye(4)[None], n_pos, axis=0)
+    registered = np.zeros(n_pos, dtype=bool)
     info_out: dict[str, Any] = {"fragments": len(ids), "edges": 0, "pairs_dropped": dropped, "positions_refined": 0}
     if len(main) >= 2:
         nodes = sorted(main)
@@ -289,14 +295,16 @@ def _multiway(frags: dict[int, Any], T_in: np.ndarray, pid: np.ndarray, n_pos: i
         gauge = (planar_fit if cfg.planar else rigid_fit)(moved, T_in[views, :3, 3])
         for p in nodes:
             correction[p] = gauge @ P[p]
+        registered[nodes] = True
         info_out.update(edges=len(G.edges), positions_refined=len(nodes))
-    return correction, info_out
+    return correction, info_out, registered
 
 
-def _median_shift_m(correction: np.ndarray, T_in: np.ndarray, pid: np.ndarray) -> float:
-    """Median move of the camera centres under the corrections, metres."""
-    moved = np.einsum("nij,nj->ni", correction[pid], np.c_[T_in[:, :3, 3], np.ones(len(T_in))])[:, :3]
-    shift = np.linalg.norm(moved - T_in[:, :3, 3], axis=1)
+def _median_shift_m(correction: np.ndarray, T_in: np.ndarray, pid: np.ndarray, views: np.ndarray | None = None) -> float:
+    """Median move of the camera centres (of the bool (N,) `views`, default all) under the corrections, metres."""
+    sel = np.ones(len(T_in), dtype=bool) if views is None else np.asarray(views, dtype=bool)
+    moved = np.einsum("nij,nj->ni", correction[pid[sel]], np.c_[T_in[sel, :3, 3], np.ones(int(sel.sum()))])[:, :3]
+    shift = np.linalg.norm(moved - T_in[sel, :3, 3], axis=1)
     return float(np.median(shift)) if len(shift) else 0.0
 
 
@@ -316,12 +324,17 @@ def refine_poses(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig) -> PoseRe
     if cfg.screen_views_per_position > 0:
         coarse = replace(cfg, voxel_size_m=min(SCREEN_VOXEL_FACTOR * cfg.voxel_size_m, 0.5), icp_iterations=min(cfg.icp_iterations, SCREEN_ICP_ITERATIONS))
         frags = position_fragments(scene, graph, coarse, cfg.screen_views_per_position, MAX_FRAGMENT_COLUMNS // SCREEN_COLUMN_DIVISOR)
-        correction, screen_info = _multiway(frags, T_in, pid, n_pos, coarse, cfg.max_correspondence_m[:1])
-        screened = round(_median_shift_m(correction, T_in, pid), 5)
-        if screened < cfg.min_median_correction_m:
+        correction, screen_info, registered = _multiway(frags, T_in, pid, n_pos, coarse, cfg.max_correspondence_m[:1])
+        # Only the views of the positions the screen registered say how far the poses are off (the
+        # others keep the identity and would pull the median to 0: on the Kinect-like hard preset
+        # at 320x180 the screen registered 78 of 153 positions, 3.5 cm off, a 2.4 mm median over
+        # all); and a median over fewer than half the views says nothing of the median of all.
+        seen = registered[pid]
+        screened = round(_median_shift_m(correction, T_in, pid, seen), 5)
+        if 2 * int(seen.sum()) > len(seen) and screened < cfg.min_median_correction_m:
             info = {**screen_info, "applied": False, "screened": True, "screen_correction_median_m": screened, "correction_median_m": screened}
             return PoseRefinement(T_in, identity, False, info)
-    correction, info_out = _multiway(position_fragments(scene, graph, cfg), T_in, pid, n_pos, cfg)
+    correction, info_out, _ = _multiway(position_fragments(scene, graph, cfg), T_in, pid, n_pos, cfg)
     if screened is not None:
         info_out.update(screened=False, screen_correction_median_m=screened)
     T_ref = stacked_matmul(correction[pid], T_in)

@@ -3,8 +3,9 @@ refined against its depth frames (`mapping.pose_refine`) → ``refined_poses.npz
 ingest stage then writes into ``posegraph.npz`` and ``cameras.npz`` (so every later stage, and
 docking, uses the refined poses).
 
-Keyed by the refine config, the sha256 of the scene's metadata files (the input poses) and a
-size/mtime fingerprint of every frame file (`mapping.reconstruct.frame_fingerprint`).
+Keyed by the refine config, the sha256 of the scene's metadata files (the input poses), a
+size/mtime fingerprint of every frame file (`mapping.reconstruct.frame_fingerprint`) and the
+version of the refinement's rule (`mapping.pose_refine.REFINE_RULE`).
 """
 
 from __future__ import annotations
@@ -37,10 +38,12 @@ class RefineInputs:
 
 
 def cache_key(config: RefineConfig, inputs: RefineInputs) -> StageKey:
+    from mapping.pose_refine import REFINE_RULE
     from mapping.reconstruct import frame_fingerprint
 
     hashes: dict[str, Any] = {name: sha256_file(path) for name, path in metadata_files(inputs.scene.root).items()}
     hashes["frames"] = frame_fingerprint(inputs.scene, inputs.graph.image_names)
+    hashes["rule"] = REFINE_RULE  # a new rule decides again
     return StageKey(to_dict(config), hashes)
 
 
