@@ -152,3 +152,42 @@ def test_the_screening_pass_skips_the_full_one_only_where_poses_agree(exact, noi
     assert refined.info["screen_correction_median_m"] >= RefineConfig().min_median_correction_m
     unscreened = refine_poses(noisy_scene, noisy_scene.pose_graph(), RefineConfig(screen_views_per_position=0))
     assert unscreened.T_world_cam.tobytes() == refined.T_world_cam.tobytes() and "screened" not in unscreened.info
+
+
+def test_the_screen_judges_only_by_the_positions_it_registered(monkeypatch) -> None:
+    """A screen that registers a minority of the positions is inconclusive (the full pass runs);
+    one that registers the majority judges by their views alone, not by the identity the others keep."""
+    from types import SimpleNamespace
+
+    from mapping import pose_refine as P
+    from mapping.build_config import RefineConfig
+
+    n_pos, views = 4, 3
+    T_in = np.repeat(np.eye(4)[None], n_pos * views, axis=0)
+    scene = SimpleNamespace(images=[SimpleNamespace(T_world_cam=T) for T in T_in])
+    graph = SimpleNamespace(position_id=np.repeat(np.arange(n_pos), views))
+    shifted = np.eye(4)
+    shifted[0, 3] = 0.05  # 5 cm: a correction the full pass must apply
+    calls = []
+
+    def fake_multiway(frags, T, pid, n, cfg, distances_m=None):
+        registered = np.array(screen_registers)
+        correction = np.repeat(np.eye(4)[None], n, axis=0)
+        correction[registered] = shifted
+        calls.append("screen" if distances_m is not None else "full")
+        return correction, {"fragments": n, "edges": 0, "pairs_dropped": 0, "positions_refined": int(registered.sum())}, registered
+
+    monkeypatch.setattr(P, "position_fragments", lambda *a, **k: {})
+    monkeypatch.setattr(P, "_multiway", fake_multiway)
+    cfg = RefineConfig()
+    for screen_registers, want in (([True, False, False, False], ["screen", "full"]),  # a minority: inconclusive
+                                   ([True, True, True, False], ["screen", "full"]),  # the majority, 5 cm off: refine
+                                   ):  # fmt: skip
+        calls.clear()
+        P.refine_poses(scene, graph, cfg)
+        assert calls == want, screen_registers
+    shifted[0, 3] = 0.001  # the registered majority agrees to a millimetre: the full pass is skipped
+    calls.clear()
+    screen_registers = [True, True, True, False]
+    ref = P.refine_poses(scene, graph, cfg)
+    assert calls == ["screen"] and not ref.applied and ref.info["screened"]
