@@ -213,12 +213,14 @@ def extract_mesh(vbg, cfg: ReconstructConfig) -> tuple[np.ndarray, np.ndarray, n
     if "colors" in mesh.vertex:
         colours = np.clip(mesh.vertex.colors.numpy() * 255.0 + 0.5, 0, 255).astype(np.uint8)
     # Open3D lists vertices in its threaded hash map's order, which changes from run to run; sorted
-    # by position (and triangles by their sorted indices) the same frames give the same bytes, and
+    # by position (and triangles by their indices) the same frames give the same bytes, and
     # the floor's RANSAC samples the same points.
     order = np.lexsort((verts[:, 2], verts[:, 1], verts[:, 0]))
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     tris = rank[tris].astype(np.int32)
+    # each triangle from its smallest index on (its winding kept), then the rows in order
+    tris = np.take_along_axis(tris, (np.argmin(tris, axis=1)[:, None] + np.arange(3)[None, :]) % 3, axis=1)
     tris = tris[np.lexsort(tris.T[::-1])]
     return verts[order], tris, None if colours is None else colours[order]
 
