@@ -155,6 +155,19 @@ class AvdScene:
             raise DataError(f"{path}: depth must be single-channel 16-bit, got {raw.dtype} with shape {raw.shape}")
         return raw.astype(np.float32) / DEPTH_UNITS_PER_M
 
+    def read_depth_mm(self, name: str) -> tuple[np.ndarray | None, str]:
+        """(uint16 (H, W) raw z-depth in mm of an image's depth frame, 0 = no reading; "") or, for
+        a frame the build skips, (None, why): missing, unreadable, not single-channel 16-bit, or
+        not the intrinsics' size."""
+        import cv2
+
+        raw = cv2.imread(str(self.depth_path(name)), cv2.IMREAD_UNCHANGED)
+        if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+            return None, "depth missing or unreadable"
+        if raw.shape != (self.intrinsics.height, self.intrinsics.width):
+            return None, "depth size differs from the intrinsics"
+        return raw, ""
+
     def load_rgb(self, name: str) -> np.ndarray:
         """uint8 (H, W, 3) RGB of an image."""
         import cv2

@@ -169,8 +169,6 @@ def seen_box(scene: AvdScene, idx: list[int], depth_range_m: tuple[float, float]
     """The box of what up to `max_frames` of the frames `idx` (evenly spread) see within
     `depth_range_m`, from every `stride`-th depth pixel, joined with the camera centres; None when
     no sampled depth frame is readable. Reads ~32 small depth images: a fraction of a second."""
-    import cv2
-
     if not idx:
         return None
     k = scene.intrinsics
@@ -179,8 +177,8 @@ def seen_box(scene: AvdScene, idx: list[int], depth_range_m: tuple[float, float]
     seen = False
     for i in pick:
         im = scene.images[i]
-        raw = cv2.imread(str(scene.depth_path(im.name)), cv2.IMREAD_UNCHANGED)
-        if raw is None or raw.dtype != np.uint16 or raw.shape != (k.height, k.width):
+        raw, _ = scene.read_depth_mm(im.name)
+        if raw is None:
             continue
         v, u = np.mgrid[0 : k.height : stride, 0 : k.width : stride]
         z = raw[::stride, ::stride].astype(np.float64) / DEPTH_UNITS_PER_M

@@ -121,7 +121,6 @@ def position_fragments(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig, vie
     the views with a COLMAP pose and a readable depth frame; positions without points are absent.
     With `views_per_position`, only that many of a position's views, evenly spread over its turn,
     and at most `max_columns` pixel columns of each (the screening pass)."""
-    import cv2
     import open3d as o3d
 
     K = scene.intrinsics
@@ -135,8 +134,8 @@ def position_fragments(scene: AvdScene, graph: PoseGraph, cfg: RefineConfig, vie
 
     def points(group: tuple[int, int]) -> np.ndarray | None:
         im = scene.images[group[1]]
-        raw = cv2.imread(str(scene.depth_path(im.name)), cv2.IMREAD_UNCHANGED)
-        if raw is None or raw.dtype != np.uint16 or raw.shape != (K.height, K.width):
+        raw, _ = scene.read_depth_mm(im.name)
+        if raw is None:
             return None
         return frame_points_world(raw, K.fx, K.fy, K.cx, K.cy, im.T_world_cam, cfg, max_columns)
 
