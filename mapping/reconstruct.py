@@ -128,11 +128,9 @@ def read_frame(scene: AvdScene, name: str, cfg: ReconstructConfig, colour: bool)
     frames to float in numpy costs as much as integrating them)."""
     import cv2
 
-    raw = cv2.imread(str(scene.depth_path(name)), cv2.IMREAD_UNCHANGED)
-    if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
-        return None, None, "depth missing or unreadable"
-    if raw.shape != (scene.intrinsics.height, scene.intrinsics.width):
-        return None, None, "depth size differs from the intrinsics"
+    raw, why = scene.read_depth_mm(name)
+    if raw is None:
+        return None, None, why
     raw[raw < np.uint16(min(65535, round(cfg.depth_min_m * DEPTH_UNITS_PER_M)))] = 0
     raw = filter_depth_mm(raw, float(scene.intrinsics.K[0, 0]), cfg)
     raw[raw > np.uint16(min(65535, round(cfg.depth_max_m * DEPTH_UNITS_PER_M)))] = 0  # Open3D ignores them too, but aborts on a frame with nothing nearer
@@ -212,17 +210,19 @@ def extract_mesh(vbg, cfg: ReconstructConfig) -> tuple[np.ndarray, np.ndarray, n
     colours = None
     if "colors" in mesh.vertex:
         colours = np.clip(mesh.vertex.colors.numpy() * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    # Open3D lists vertices in its threaded hash map's order, which changes from run to run; sorted
-    # by position (and triangles by their indices) the same frames give the same bytes, and
-    # the floor's RANSAC samples the same points.
-    order = np.lexsort((verts[:, 2], verts[:, 1], verts[:, 0]))
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    tris = rank[tris].astype(np.int32)
-    # each triangle from its smallest index on (its winding kept), then the rows in order
+    # Open3D lists vertices in its threaded hash map's order, which changes from run to run, and
+    # writes a vertex on a block border once per block that reaches it, in either order. Sorted by
+    # position (then colour), exact duplicates merged, and each triangle from its smallest index on
+    # (winding kept) in sorted rows, zero-area ones dropped, the same frames give the same bytes and the floor's RANSAC
+    # samples the same points.
+    key = verts if colours is None else np.c_[verts, colours.astype(np.float32)]
+    unique, inverse = np.unique(key, axis=0, return_inverse=True)
+    tris = inverse.reshape(-1)[tris].astype(np.int32)
+    tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])]  # a triangle on two copies of one point has no area
     tris = np.take_along_axis(tris, (np.argmin(tris, axis=1)[:, None] + np.arange(3)[None, :]) % 3, axis=1)
     tris = tris[np.lexsort(tris.T[::-1])]
-    return verts[order], tris, None if colours is None else colours[order]
+    verts = np.ascontiguousarray(unique[:, :3], dtype=np.float32)
+    return verts, tris, None if colours is None else unique[:, 3:].astype(np.uint8)
 
 
 def orient_to_free_space(vertices_m: np.ndarray, triangles: np.ndarray, camera_plane_z_m: float) -> np.ndarray:
